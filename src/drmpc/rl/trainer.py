@@ -27,7 +27,8 @@ import numpy as np
 import torch
 
 from drmpc.config_io import from_dict, to_dict
-from drmpc.rl.agents import AgentConfig, Decision, make_agent
+from drmpc.obs.builder import Observation
+from drmpc.rl.agents import Agent, AgentConfig, Decision, make_agent
 from drmpc.rl.buffer import ReplayBuffer
 from drmpc.rl.io import MetricsLog, atomic_write_json, load_checkpoint, save_checkpoint
 from drmpc.safety.heuristic import HeuristicConfig, HeuristicPolicy
@@ -118,7 +119,7 @@ def validate(cfg: ExperimentConfig) -> None:
         raise ValueError(f"train.device is {t.device!r} but no CUDA device is available")
 
 
-class _Rolling:
+class Rolling:
     """Outcome counts and reward sums over the last ``window`` steps."""
 
     def __init__(self, window: int):
@@ -129,6 +130,7 @@ class _Rolling:
         self.overridden: deque[float] = deque(maxlen=window)
 
     def metrics(self) -> dict[str, float]:
+        """Counts and sums over the window, under their metric names."""
         out: dict[str, float] = {}
         for o in OUTCOMES:
             out[f"outcomes/{o}"] = float(sum(x == o for x in self.outcomes))
@@ -139,6 +141,113 @@ class _Rolling:
             out["ood/in_distribution_fraction"] = float(np.mean(self.in_dist))
             out["ood/override_fraction"] = float(np.mean(self.overridden))
         return out
+
+
+def make_heuristic(env_config: EnvConfig, corridor_width: float) -> HeuristicPolicy:
+    """The CVMM heuristic of the OOD pipeline for an environment configuration."""
+    ec = env_config
+    return HeuristicPolicy(
+        HeuristicConfig.from_env(ec.robot, ec.crowd, ec.termination, corridor_width)
+    )
+
+
+def choose_action(
+    agent: Agent,
+    obs: Observation,
+    step: int,
+    total_steps: int,
+    detector: KNNOODDetector | None,
+    heuristic: HeuristicPolicy | None,
+) -> tuple[np.ndarray, Decision, bool | None, bool]:
+    """The exploring action of one data step, through the OOD + CVMM pipeline if enabled.
+
+    Args:
+        agent: the acting agent.
+        obs: the current state.
+        step: the data step (sets the exploration schedule and the OOD threshold's progress).
+        total_steps: data steps of the whole run (the threshold schedule's length).
+        detector: the OOD detector (``dr-mpc-ood``), else ``None``.
+        heuristic: the CVMM heuristic used with the detector.
+
+    Returns:
+        ``(action, decision, in_distribution, overridden)``; ``in_distribution`` is ``None``
+        without a detector.
+    """
+    decision = agent.act(obs, explore=True, step=step)
+    action = decision.action
+    in_dist: bool | None = None
+    overridden = False
+    if detector is not None:
+        assert heuristic is not None
+        progress = step / max(total_steps - 1, 1)
+        emb = decision.embedding
+        assert emb is not None, "the dr-mpc-ood agent must return its fused embedding"
+        in_dist = bool(detector.is_in_distribution(emb[None], progress)[0])
+        if not in_dist:
+            a_mpc = np.asarray(obs["mpc_actions"][0], dtype=np.float64)
+            action, overridden = heuristic.safety_filter(obs, action, a_mpc)
+    return np.asarray(action, dtype=np.float64), decision, in_dist, overridden
+
+
+def stored_action(
+    agent: Agent, action: np.ndarray, decision: Decision, executed: np.ndarray
+) -> np.ndarray:
+    """The action a transition stores for the learner.
+
+    The executed action after a safety override and for DR-MPC (whose blend is what ran);
+    otherwise the learner's own action (the residual correction for residual DRL).
+    """
+    overridden = not np.allclose(action, decision.action)
+    return executed if overridden or agent.is_drmpc else decision.learner_action
+
+
+def refit_ood(detector: KNNOODDetector, agent: Agent, buffer: ReplayBuffer) -> None:
+    """Rebuild the OOD index from the embeddings of every stored (s, s') pair."""
+    n = len(buffer)
+    if n == 0:
+        return
+    s = {k: v[:n] for k, v in buffer.obs.items()}
+    s2 = {k: v[:n] for k, v in buffer.next_obs.items()}
+    detector.fit(agent.embed(s), agent.embed(s2))
+
+
+def learn(
+    agent: Agent,
+    buffer: ReplayBuffer,
+    rng: np.random.Generator,
+    t: TrainConfig,
+    done: int,
+    sums: dict[str, float],
+) -> int:
+    """The updates that follow data step ``done - 1``; returns how many ran.
+
+    None during warm-up (the first ``warmup_steps`` data steps) or while the buffer holds
+    fewer than a batch, else ``updates_per_step``. Loss metrics are added to ``sums``.
+    """
+    if not (done > t.warmup_steps and len(buffer) >= t.batch_size):
+        return 0
+    for _ in range(t.updates_per_step):
+        batch = buffer.sample(t.batch_size, rng)
+        m = agent.update(batch)
+        for k, v in m.items():
+            sums[k] = sums.get(k, 0.0) + float(v)
+    return t.updates_per_step
+
+
+def policy_payload(
+    cfg: ExperimentConfig, agent: Agent, detector: KNNOODDetector | None, step: int
+) -> dict[str, Any]:
+    """A policy checkpoint's content (what ``simulate``, ``evaluate`` and the controller load)."""
+    payload = {
+        "kind": "policy",
+        "model": cfg.train.model,
+        "step": step,
+        "config": to_dict(cfg),
+        "actor": agent.policy_state_dict(),
+    }
+    if detector is not None:
+        payload["ood"] = detector.state_dict()
+    return payload
 
 
 class Trainer:
@@ -183,13 +292,8 @@ class Trainer:
         self.buffer = ReplayBuffer(cfg.env.obs, t.buffer_capacity)
         self.use_ood = t.model == "dr-mpc-ood"
         self.detector = KNNOODDetector(cfg.ood) if self.use_ood else None
-        ec = cfg.env
-        self.heuristic = HeuristicPolicy(
-            HeuristicConfig.from_env(
-                ec.robot, ec.crowd, ec.termination, self.env.spec_scenario.corridor_width
-            )
-        )
-        self.rolling = _Rolling(t.window)
+        self.heuristic = make_heuristic(cfg.env, self.env.spec_scenario.corridor_width)
+        self.rolling = Rolling(t.window)
         self.learner_sums: dict[str, float] = {}
         self.learner_count = 0
         self.episode_returns: deque[float] = deque(maxlen=100)
@@ -254,16 +358,7 @@ class Trainer:
         self.episode_return = float(s["episode_return"])
 
     def _policy_payload(self, step: int) -> dict[str, Any]:
-        payload = {
-            "kind": "policy",
-            "model": self.cfg.train.model,
-            "step": step,
-            "config": to_dict(self.cfg),
-            "actor": self.agent.policy_state_dict(),
-        }
-        if self.detector is not None:
-            payload["ood"] = self.detector.state_dict()
-        return payload
+        return policy_payload(self.cfg, self.agent, self.detector, step)
 
     def save(self, step: int) -> None:
         """Write the resumable checkpoint and a policy snapshot for ``step``."""
@@ -273,29 +368,21 @@ class Trainer:
     # --------------------------------------------------------------- loop
     def _refit_ood(self, step: int) -> None:
         assert self.detector is not None
-        n = len(self.buffer)
-        if n == 0:
-            return
-        s = {k: v[:n] for k, v in self.buffer.obs.items()}
-        s2 = {k: v[:n] for k, v in self.buffer.next_obs.items()}
-        self.detector.fit(self.agent.embed(s), self.agent.embed(s2))
+        refit_ood(self.detector, self.agent, self.buffer)
 
     def _choose(self, step: int) -> tuple[np.ndarray, Decision]:
-        decision = self.agent.act(self.obs, explore=True, step=step)
-        action = decision.action
-        if self.use_ood:
-            assert self.detector is not None
-            progress = step / max(self.cfg.train.steps - 1, 1)
-            emb = decision.embedding
-            assert emb is not None, "the dr-mpc-ood agent must return its fused embedding"
-            in_dist = bool(self.detector.is_in_distribution(emb[None], progress)[0])
-            overridden = False
-            if not in_dist:
-                a_mpc = np.asarray(self.obs["mpc_actions"][0], dtype=np.float64)
-                action, overridden = self.heuristic.safety_filter(self.obs, action, a_mpc)
+        action, decision, in_dist, overridden = choose_action(
+            self.agent,
+            self.obs,
+            step,
+            self.cfg.train.steps,
+            self.detector,
+            self.heuristic if self.use_ood else None,
+        )
+        if in_dist is not None:
             self.rolling.in_dist.append(float(in_dist))
             self.rolling.overridden.append(float(overridden))
-        return np.asarray(action, dtype=np.float64), decision
+        return action, decision
 
     def run(self, on_step: Callable[[int, dict[str, float]], None] | None = None) -> Path:
         """Train to ``cfg.train.steps`` data steps; returns the path of ``final.pt``."""
@@ -320,10 +407,9 @@ class Trainer:
             action, decision = self._choose(step)
             next_obs, reward, terminated, truncated, info = self.env.step(action)
             executed = info["executed_action"]
-            overridden = not np.allclose(action, decision.action)
             self.buffer.add(
                 self.obs,
-                executed if overridden or self.agent.is_drmpc else decision.learner_action,
+                stored_action(self.agent, action, decision, executed),
                 reward,
                 next_obs,
                 terminated,
@@ -343,13 +429,9 @@ class Trainer:
                 self.obs = next_obs
             tu = time.perf_counter()
             timing["env"] += tu - te
-            if step + 1 > t.warmup_steps and len(self.buffer) >= t.batch_size:
-                for _ in range(t.updates_per_step):
-                    batch = self.buffer.sample(t.batch_size, self.rng)
-                    m = self.agent.update(batch)
-                    for k, v in m.items():
-                        self.learner_sums[k] = self.learner_sums.get(k, 0.0) + float(v)
-                    self.learner_count += 1
+            self.learner_count += learn(
+                self.agent, self.buffer, self.rng, t, step + 1, self.learner_sums
+            )
             timing["update"] += time.perf_counter() - tu
             for k, v in decision.metrics.items():
                 self.learner_sums["act/" + k] = self.learner_sums.get("act/" + k, 0.0) + v

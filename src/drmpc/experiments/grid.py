@@ -15,6 +15,17 @@ Re-running the same grid is always safe: a run with ``final.pt`` and a matching
 :mod:`drmpc.rl.trainer`), anything else starts fresh. A failed run is recorded and the rest
 of the grid goes on; running the grid again retries it.
 
+Runs go to local worker processes, or, with ``ray_address``, to a Ray cluster as one remote
+task per run. Ray workers never touch the grid folder: each task gets the run folder's files
+it needs (``checkpoint.pt`` and the rest to resume, ``final.pt`` to evaluate), works in a
+private temporary folder and returns its outputs (config.json, metrics.jsonl, policy
+snapshots, final.pt, eval.json, timing.json, error.txt; ``checkpoint.pt`` only when training
+did not finish), which this process writes atomically into the grid folder. So the grid
+folder need not be on storage shared by the cluster, and nodes need only the ``drmpc``
+package installed. The price: a run whose Ray task is interrupted (driver stopped, node
+lost) loses the checkpoints of that session, and the next call restarts it from the last
+checkpoint that reached the grid folder (from scratch for a run started on Ray).
+
 Every run of a grid is evaluated on the same episodes (the same evaluation seeds, in an
 environment with the grid's common reward scales), so that model differences are not hidden
 by episode noise and Table II's ablated rewards do not change the disturbance yardstick.
@@ -22,7 +33,9 @@ by episode noise and Table II's ablated rewards do not change the disturbance ya
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import functools
 import json
 import os
 import sys
@@ -138,40 +151,104 @@ class GridResult:
 
 
 # ------------------------------------------------------------------------------- grids
-def table1_grid(seeds: int | Iterable[int], steps: int) -> list[RunSpec]:
-    """Table I: the four learned models for every seed.
+TABLE2_ROWS = ("base", *ABLATIONS)
+"""Table II's rows in the paper's order: all rewards, then each ablation."""
+
+
+def table1_grid(
+    seeds: int | Iterable[int], steps: int, models: Iterable[str] | None = None
+) -> list[RunSpec]:
+    """Table I: the learned models for every seed.
 
     Args:
         seeds: a number of seeds (``0 .. n-1``) or the seeds themselves.
         steps: data steps per run (paper: 37,500).
+        models: a subset of :data:`TABLE1_MODELS` (default all), kept in the paper's order.
 
     Returns:
         Seed-major specs (every model of seed 0 first), so that an interrupted grid has
         complete rows early.
+
+    Raises:
+        ValueError: no seeds, or a model that is not one of Table I's.
     """
-    return [RunSpec(m, m, s, steps) for s in _seeds(seeds) for m in TABLE1_MODELS]
+    chosen = _select("table1", TABLE1_MODELS, models)
+    return [RunSpec(m, m, s, steps) for s in _seeds(seeds) for m in chosen]
 
 
-def table2_grid(seeds: int | Iterable[int], steps: int) -> list[RunSpec]:
+def table2_grid(
+    seeds: int | Iterable[int], steps: int, rows: Iterable[str] | None = None
+) -> list[RunSpec]:
     """Table II: DR-MPC w/ OOD with all rewards (``base``) and with each term removed.
 
     Args:
         seeds: a number of seeds (``0 .. n-1``) or the seeds themselves.
         steps: data steps per run (paper: 37,500).
+        rows: a subset of :data:`TABLE2_ROWS` (default all), kept in the paper's order.
+
+    Raises:
+        ValueError: no seeds, or a row that is not one of Table II's.
     """
+    chosen = _select("table2", TABLE2_ROWS, rows)
     specs = []
     for s in _seeds(seeds):
-        specs.append(RunSpec("base", "dr-mpc-ood", s, steps))
-        for name, terms in ABLATIONS.items():
-            ov = tuple((f"env.reward.{t}", 0.0) for t in terms)
+        for name in chosen:
+            ov = tuple((f"env.reward.{t}", 0.0) for t in ABLATIONS.get(name, ()))
             specs.append(RunSpec(name, "dr-mpc-ood", s, steps, ov))
     return specs
+
+
+def table_grid(
+    table: str, seeds: int | Iterable[int], steps: int, rows: Iterable[str] | None = None
+) -> tuple[list[RunSpec], tuple[str, ...]]:
+    """The runs and baselines of ``table1`` or ``table2``, or of some of its rows.
+
+    Args:
+        table: ``table1`` or ``table2``.
+        seeds: a number of seeds (``0 .. n-1``) or the seeds themselves.
+        steps: data steps per run.
+        rows: row names to run (default all): Table I's models and baselines
+            (:data:`TABLE1_BASELINES`), or Table II's :data:`TABLE2_ROWS`.
+
+    Returns:
+        The run specs and the baseline policies to evaluate.
+
+    Raises:
+        ValueError: an unknown table, no seeds, or a row the table does not have.
+    """
+    if table == "table2":
+        return table2_grid(seeds, steps, rows), ()
+    if table != "table1":
+        raise ValueError(f"unknown table {table!r}; valid: table1, table2")
+    if rows is None:
+        return table1_grid(seeds, steps), TABLE1_BASELINES
+    wanted = list(rows)
+    _select("table1", (*TABLE1_BASELINES, *TABLE1_MODELS), wanted)
+    models = [m for m in wanted if m in TABLE1_MODELS]
+    baselines = tuple(b for b in TABLE1_BASELINES if b in wanted)
+    if not models:
+        _seeds(seeds)  # still a usage error, even though no run needs a seed
+        return [], baselines
+    return table1_grid(seeds, steps, models), baselines
+
+
+def _select(table: str, valid: Sequence[str], names: Iterable[str] | None) -> tuple[str, ...]:
+    if names is None:
+        return tuple(valid)
+    names = list(names)
+    unknown = [n for n in names if n not in valid]
+    if unknown or not names:
+        what = f"unknown row {unknown[0]!r}" if unknown else "no rows chosen"
+        raise ValueError(f"{what} for {table}; valid: {', '.join(valid)}")
+    return tuple(v for v in valid if v in names)
 
 
 def _seeds(seeds: int | Iterable[int]) -> list[int]:
     out = list(range(seeds)) if isinstance(seeds, int) else [int(s) for s in seeds]
     if not out:
         raise ValueError("a grid needs at least one seed")
+    if min(out) < 0:
+        raise ValueError(f"seeds must not be negative, got {min(out)}")
     return out
 
 
@@ -419,18 +496,15 @@ def available_cores() -> int:
         return os.cpu_count() or 1
 
 
-def _check_ray(address: str) -> None:
-    import importlib.util
-
-    if importlib.util.find_spec("ray") is None:
+def _import_ray(address: str) -> Any:
+    try:
+        import ray
+    except ImportError:
         raise RuntimeError(
             f"--ray {address}: Ray is an optional extra that is not installed "
-            "(pip install 'ray[default]'); without --ray the grid runs in local processes"
-        )
-    raise NotImplementedError(
-        f"--ray {address}: running a grid on a Ray cluster is not implemented yet; "
-        "run without --ray to use local processes"
-    )
+            "(pip install 'drmpc[ray]'); without --ray the grid runs in local processes"
+        ) from None
+    return ray
 
 
 def run_grid(
@@ -445,6 +519,7 @@ def run_grid(
     baselines: Sequence[str] = (),
     base_overrides: Mapping[str, Any] | None = None,
     ray_address: str | None = None,
+    ray_cpus: int = 1,
     verbose: bool = True,
     on_result: Callable[[RunResult], None] | None = None,
 ) -> GridResult:
@@ -463,7 +538,14 @@ def run_grid(
         baselines: non-learned policies (``orca``, ``heuristic``, ``mpc``) to evaluate once.
         base_overrides: dotted config overrides applied to every run before its own
             (e.g. ``{"train.batch_size": 8}`` to make a small grid fast).
-        ray_address: run on a Ray cluster; Ray is not a dependency, so this raises.
+        ray_address: run every job as a Ray task instead of in local processes (then
+            ``workers`` is ignored: the cluster's free CPUs set how many run at once). Any
+            address ``ray.init`` takes: ``auto`` (the cluster this machine belongs to),
+            ``ray://host:10001`` (Ray Client), ``host:6379``, or ``local`` (start a Ray
+            instance on this machine for this call). If this process is already connected
+            (``ray.init`` was called), that connection is used and left open. See the module
+            docstring for where the files go.
+        ray_cpus: CPUs each Ray task reserves, and its torch and OpenMP threads.
         verbose: progress lines on stderr.
         on_result: called in this process with each run's result as it arrives.
 
@@ -472,12 +554,13 @@ def run_grid(
 
     Raises:
         ValueError: bad arguments, or a run folder that holds a run of another config.
-        RuntimeError: ``ray_address`` given (Ray is not installed, or not supported).
+        RuntimeError: ``ray_address`` given, and Ray is not installed or cannot connect.
     """
     from drmpc.config_io import to_dict
 
-    if ray_address is not None:
-        _check_ray(ray_address)
+    ray = _import_ray(ray_address) if ray_address is not None else None
+    if ray_cpus < 1:
+        raise ValueError(f"ray_cpus must be at least 1, got {ray_cpus}")
     if workers < 0:
         raise ValueError(f"workers must be at least 0, got {workers}")
     if eval_episodes < 1:
@@ -508,7 +591,13 @@ def run_grid(
         if result is not None:
             done[spec.run_id] = result
 
-    _write_grid_json(root, name, specs, baselines, eval_meta, base_overrides, workers, done)
+    # Connected before anything is written, so that a bad address leaves no grid folder.
+    started_ray = bool(jobs) and ray_address is not None and _connect_ray(ray, ray_address)
+    backend = f"ray {ray_address}" if ray_address is not None else f"{workers} local workers"
+    write = functools.partial(
+        _write_grid_json, root, name, specs, baselines, eval_meta, base_overrides, backend
+    )
+    write(done)
     todo = {j.action for j in jobs}
     say(
         f"{name}: {len(specs)} runs, {len(baselines)} baselines in {root}; "
@@ -523,9 +612,15 @@ def run_grid(
         done[r.run_id] = r
         if on_result is not None:
             on_result(r)
-        _write_grid_json(root, name, specs, baselines, eval_meta, base_overrides, workers, done)
+        write(done)
 
-    if workers == 0:
+    if ray is not None and jobs:
+        try:
+            _run_ray(ray, jobs, ray_cpus, record)
+        finally:
+            if started_ray:
+                ray.shutdown()
+    elif workers == 0:
         for job in jobs:
             record(_execute(job))
     elif jobs:
@@ -562,6 +657,125 @@ def _run_pool(jobs: list[_Job], workers: int, record: Callable[[RunResult], None
                 record(RunResult(job.run_id, job.name, job.path, "failed", error=line))
 
 
+# ------------------------------------------------------------------------------- Ray
+CHECKPOINT_FILE = "checkpoint.pt"
+
+
+def _connect_ray(ray: Any, address: str) -> bool:
+    """Connect to the cluster at ``address``; whether this call started the connection."""
+    if ray.is_initialized():
+        return False
+    # The dashboard of a throw-away local instance only costs start-up time; a cluster's
+    # settings are its own (Ray Client forwards unknown options to the server).
+    extra = {"include_dashboard": False} if address == "local" else {}
+    try:
+        ray.init(address=address, **extra)
+    except Exception as exc:
+        raise RuntimeError(f"--ray {address}: cannot connect to Ray: {_one_line(exc)}") from exc
+    return True
+
+
+def _run_ray(ray: Any, jobs: list[_Job], cpus: int, record: Callable[[RunResult], None]) -> None:
+    """Run each job as a Ray task and record the results in the order they finish."""
+    # One worker environment for every task, so that OpenMP (faiss, torch) starts with the
+    # reserved CPUs; no retries, as a crash is recorded like a failure and re-running the
+    # grid retries it from what reached the grid folder.
+    task = ray.remote(_ray_execute).options(
+        num_cpus=cpus,
+        max_retries=0,
+        runtime_env={"env_vars": {v: str(cpus) for v in ("OMP_NUM_THREADS", "MKL_NUM_THREADS")}},
+    )
+    pending: dict[Any, _Job] = {}
+    try:
+        for job in jobs:
+            pending[task.remote(job, _inputs(job), cpus)] = job
+        while pending:
+            ready, _ = ray.wait(list(pending), num_returns=1)
+            for ref in ready:
+                job = pending.pop(ref)
+                try:
+                    result, outputs = ray.get(ref)
+                except Exception as exc:  # the task died (worker killed, node lost, OOM)
+                    line = f"Ray task died: {_one_line(exc)}"
+                    job.path.mkdir(parents=True, exist_ok=True)
+                    (job.path / ERROR_FILE).write_text(f"{line}\n\n{exc}\n")
+                    record(RunResult(job.run_id, job.name, job.path, "failed", error=line))
+                    continue
+                _write_outputs(job.path, outputs, failed=result.status == "failed")
+                record(dataclasses.replace(result, path=job.path))
+    finally:
+        for ref in pending:  # interrupted: do not leave the cluster training for nobody
+            with contextlib.suppress(Exception):  # already finished or gone
+                ray.cancel(ref, force=True)
+
+
+def _inputs(job: _Job) -> dict[str, bytes]:
+    """The run folder's files a task needs: all of them to resume or evaluate, none else."""
+    if job.action not in ("resume", "evaluate") or not job.path.is_dir():
+        return {}
+    return {
+        str(p.relative_to(job.path)): p.read_bytes()
+        for p in sorted(job.path.rglob("*"))
+        if p.is_file() and not p.name.startswith(".")
+    }
+
+
+def _ray_execute(
+    job: _Job, inputs: Mapping[str, bytes], threads: int
+) -> tuple[RunResult, dict[str, bytes]]:
+    """A Ray task: run ``job`` in a private folder and return its result and new files."""
+    import tempfile
+
+    import torch
+
+    torch.set_num_threads(threads)
+    with tempfile.TemporaryDirectory(prefix="drmpc-ray-") as tmp:
+        work = Path(tmp) / job.path.name
+        for rel, data in inputs.items():
+            (work / rel).parent.mkdir(parents=True, exist_ok=True)
+            (work / rel).write_bytes(data)
+        before = {p: p.stat().st_mtime_ns for p in work.rglob("*") if p.is_file()}
+        result = _execute(dataclasses.replace(job, path=work))
+        finished = (work / "final.pt").is_file()
+        outputs = {
+            str(p.relative_to(work)): p.read_bytes()
+            for p in sorted(work.rglob("*"))
+            if p.is_file()
+            and before.get(p) != p.stat().st_mtime_ns
+            # The checkpoint (replay buffer included: tens of MB) only matters to a run
+            # that did not finish.
+            and not (finished and p.name == CHECKPOINT_FILE)
+        }
+    return result, outputs
+
+
+def _write_outputs(path: Path, outputs: Mapping[str, bytes], failed: bool) -> None:
+    """Write a task's files into the run folder, each atomically, the completing ones last.
+
+    ``final.pt`` and then ``eval.json`` go last, so that a driver stopped half way leaves a
+    run that the next call evaluates or trains again, never one that looks complete.
+    """
+    last = {"final.pt": 1, EVAL_FILE: 2}
+    for rel in sorted(outputs, key=lambda r: (last.get(r, 0), r)):
+        _write_bytes_atomic(path / rel, outputs[rel])
+    if not failed:
+        (path / ERROR_FILE).unlink(missing_ok=True)
+
+
+def _write_bytes_atomic(path: Path, data: bytes) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        with open(tmp, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
 def _write_grid_json(
     root: Path,
     name: str,
@@ -569,9 +783,15 @@ def _write_grid_json(
     baselines: Sequence[str],
     eval_meta: Mapping[str, Any],
     base_overrides: Mapping[str, Any] | None,
-    workers: int,
+    backend: str,
     results: Mapping[str, RunResult],
 ) -> None:
+    """Write ``grid.json``: this call's runs, plus those of earlier calls on part of the grid.
+
+    A session may run only some rows or seeds (``--models``, ``--seed-list``); the runs that
+    earlier calls recorded in the same folder, for the same grid name, evaluation and base
+    overrides, stay listed, so that the tables cover everything done so far.
+    """
     from drmpc.rl.io import atomic_write_json
 
     def status(key: str) -> dict[str, Any]:
@@ -583,27 +803,47 @@ def _write_grid_json(
             out["error"] = r.error
         return out
 
+    runs = [
+        {
+            "run_id": s.run_id,
+            "name": s.name,
+            "model": s.model,
+            "seed": s.seed,
+            "steps": s.steps,
+            "overrides": [list(o) for o in s.overrides],
+            "path": f"runs/{s.run_id}",
+            **status(s.run_id),
+        }
+        for s in specs
+    ]
+    bases = [{"name": b, "path": f"baselines/{b}", **status(b)} for b in baselines]
+    old = _read_json(root / GRID_FILE) or {}
+    same = (
+        old.get("name") == name
+        and old.get("evaluation") == dict(eval_meta)
+        and old.get("base_overrides") == json.loads(json.dumps(dict(base_overrides or {})))
+    )
+    if same:
+        ids = {r["run_id"] for r in runs}
+        runs = [r for r in old.get("runs", []) if r.get("run_id") not in ids] + runs
+        names = set(baselines)
+        bases = [b for b in old.get("baselines", []) if b.get("name") not in names] + bases
+        order = {n: i for i, n in enumerate((*TABLE1_MODELS, *TABLE2_ROWS))}
+        if all(r.get("name") in order for r in runs):
+            # Seed-major and in the paper's row order, however the parts were run.
+            runs.sort(key=lambda r: (r.get("seed", 0), order[r["name"]]))
+        b_order = {n: i for i, n in enumerate(TABLE1_BASELINES)}
+        bases.sort(key=lambda b: b_order.get(str(b.get("name")), len(b_order)))
     atomic_write_json(
         root / GRID_FILE,
         {
             "name": name,
-            "runs": [
-                {
-                    "run_id": s.run_id,
-                    "name": s.name,
-                    "model": s.model,
-                    "seed": s.seed,
-                    "steps": s.steps,
-                    "overrides": [list(o) for o in s.overrides],
-                    "path": f"runs/{s.run_id}",
-                    **status(s.run_id),
-                }
-                for s in specs
-            ],
-            "baselines": [{"name": b, "path": f"baselines/{b}", **status(b)} for b in baselines],
+            "runs": runs,
+            "baselines": bases,
+            "seeds": sorted({int(r["seed"]) for r in runs if "seed" in r}),
             "evaluation": dict(eval_meta),
             "base_overrides": dict(base_overrides or {}),
-            "workers": workers,
+            "backend": backend,
             "updated": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         },
     )

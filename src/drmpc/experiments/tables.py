@@ -6,7 +6,10 @@ paper's columns), ``<name>.csv`` (the numbers), ``<name>.json`` (the full aggreg
 wall times) and ``<name>_curves.png``. A cell is ``mean ± half-width`` of the 95% confidence
 interval across training seeds (:func:`drmpc.eval.runner.aggregate`); with one seed, or for a
 deterministic baseline evaluated once, it is the value alone. Only complete runs (``final.pt``
-and ``eval.json``) count, so tables of a half-finished grid are honest about their ``n``.
+and an ``eval.json`` of the grid's evaluation) count, so tables of a half-finished grid are
+honest about their ``n``: a row shows how many seeds it averages, out of the grid's seeds
+when it has fewer, and a row without any complete run is left out of the table (and named
+under it).
 """
 
 from __future__ import annotations
@@ -63,7 +66,8 @@ class TableRow:
         name: the grid's row name (``dr-mpc``, ``no-r_pa``, ``orca``).
         label: the paper's label.
         runs: complete runs averaged (``0``: no result yet).
-        expected: runs the grid has for this row.
+        expected: runs the row should average: the number of seeds of the whole grid
+            (every call on part of it included), ``1`` for a baseline.
         summary: :func:`drmpc.eval.runner.aggregate` of the runs (``None`` without any).
         run_dirs: the complete run folders (empty for baselines).
         train_seconds: summed training wall time of the complete runs.
@@ -137,14 +141,16 @@ def collect_rows(root: str | Path) -> list[TableRow]:
 
     root = Path(root)
     grid = load_grid(root)
+    wanted = grid.get("evaluation")
     rows: list[TableRow] = []
     for b in grid.get("baselines", []):
-        ev = _read_eval(root / b["path"])
+        ev = _read_eval(root / b["path"], wanted)
         summary = aggregate({b["name"]: ev}) if ev is not None else None
         rows.append(
             TableRow(b["name"], _label(b["name"]), int(ev is not None), 1, summary, (), 0.0)
         )
     names = list(dict.fromkeys(r["name"] for r in grid.get("runs", [])))
+    seeds = {r["seed"] for r in grid.get("runs", []) if "seed" in r}
     for name in names:
         entries = [r for r in grid["runs"] if r["name"] == name]
         evals: dict[str, dict[str, Any]] = {}
@@ -152,15 +158,16 @@ def collect_rows(root: str | Path) -> list[TableRow]:
         seconds = 0.0
         for r in entries:
             run = root / r["path"]
-            ev = _read_eval(run) if (run / "final.pt").is_file() else None
+            ev = _read_eval(run, wanted) if (run / "final.pt").is_file() else None
             if ev is None:
                 continue
             evals[r["run_id"]] = ev
             dirs.append(run)
             seconds += run_train_seconds(run) or 0.0
         summary = aggregate(evals) if evals else None
+        expected = max(len(entries), len(seeds))
         rows.append(
-            TableRow(name, _label(name), len(evals), len(entries), summary, tuple(dirs), seconds)
+            TableRow(name, _label(name), len(evals), expected, summary, tuple(dirs), seconds)
         )
     return rows
 
@@ -169,12 +176,19 @@ def _label(name: str) -> str:
     return LABELS.get(name, name)
 
 
-def _read_eval(folder: Path) -> dict[str, Any] | None:
+def _read_eval(folder: Path, wanted: dict[str, Any] | None = None) -> dict[str, Any] | None:
+    """``eval.json``, unless missing or of another evaluation than ``wanted``."""
     try:
         data = json.loads((folder / EVAL_FILE).read_text())
     except (OSError, ValueError):
         return None
-    return data if isinstance(data, dict) else None
+    if not isinstance(data, dict):
+        return None
+    # A run evaluated for an earlier grid on other episodes is not comparable.
+    got = data.get("evaluation", {})
+    if wanted and isinstance(got, dict) and any(got.get(k) != v for k, v in wanted.items()):
+        return None
+    return data
 
 
 def format_cell(mean: float | None, ci: float | None, digits: int = 2) -> str:
@@ -295,13 +309,17 @@ def write_tables(root: str | Path, name: str | None = None) -> TableFiles:
         f"(evaluation seed {ev.get('seed', '?')}).",
         f"Training wall time: {format_duration(total)} summed over {n_runs} complete runs.",
     ]
-    missing = [r.label for r in rows if r.runs < r.expected]
-    if missing:
-        notes.append(f"Incomplete rows (runs done/planned): {', '.join(missing)}.")
-    text = format_markdown(rows, TITLES.get(name)) + "\n".join(notes) + "\n"
+    shown = [r for r in rows if r.runs > 0]
+    partial = [f"{r.label} ({r.runs}/{r.expected})" for r in shown if r.runs < r.expected]
+    if partial:
+        notes.append(f"Rows with fewer seeds than the grid's (done/planned): {', '.join(partial)}.")
+    empty = [r.label for r in rows if r.runs == 0]
+    if empty:
+        notes.append(f"Not shown, no complete run yet: {', '.join(empty)}.")
+    text = format_markdown(shown, TITLES.get(name)) + "\n".join(notes) + "\n"
     md, csv_path, js = root / f"{name}.md", root / f"{name}.csv", root / f"{name}.json"
     atomic_write_text(md, text)
-    atomic_write_text(csv_path, format_csv(rows))
+    atomic_write_text(csv_path, format_csv(shown))
     atomic_write_json(
         js,
         {

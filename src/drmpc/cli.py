@@ -170,18 +170,34 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     return 0
 
 
+def _comma_list(text: str | None, option: str) -> list[str] | None:
+    if text is None:
+        return None
+    items = [t.strip() for t in text.split(",") if t.strip()]
+    if not items:
+        raise CLIError(f"{option} needs a comma-separated list, got {text!r}")
+    return items
+
+
 def _cmd_experiment(args: argparse.Namespace) -> int:
-    from drmpc.experiments.grid import TABLE1_BASELINES, run_grid, table1_grid, table2_grid
+    from drmpc.experiments.grid import run_grid, table_grid
     from drmpc.experiments.tables import format_duration, write_tables
 
-    for opt, low in (("seeds", 1), ("steps", 1), ("workers", 0), ("episodes", 1)):
+    for opt, low in (
+        ("seeds", 1), ("steps", 1), ("workers", 0), ("episodes", 1), ("ray_cpus", 1),
+    ):  # fmt: skip
         if getattr(args, opt) < low:
-            raise CLIError(f"--{opt} must be at least {low}, got {getattr(args, opt)}")
-    baselines: tuple[str, ...] = ()
-    if args.table == "table1":
-        specs, baselines = table1_grid(args.seeds, args.steps), TABLE1_BASELINES
-    else:
-        specs = table2_grid(args.seeds, args.steps)
+            flag = "--" + opt.replace("_", "-")
+            raise CLIError(f"{flag} must be at least {low}, got {getattr(args, opt)}")
+    seeds: int | list[int] = args.seeds
+    seed_list = _comma_list(args.seed_list, "--seed-list")
+    if seed_list is not None:
+        try:
+            seeds = sorted({int(s) for s in seed_list})
+        except ValueError:
+            raise CLIError(f"--seed-list takes integers like 0,2, got {args.seed_list!r}") from None
+    rows = _comma_list(args.models, "--models")
+    specs, baselines = table_grid(args.table, seeds, args.steps, rows)
     out = Path(args.out or f"results/{args.table}")
     t0 = time.perf_counter()
     result = run_grid(
@@ -192,6 +208,7 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
         eval_episodes=args.episodes,
         baselines=baselines,
         ray_address=args.ray,
+        ray_cpus=args.ray_cpus,
     )
     files = write_tables(out, args.table)
     _eprint(
@@ -294,7 +311,33 @@ def build_parser(with_train_options: bool = True) -> argparse.ArgumentParser:
         "--episodes", type=int, default=100, help="evaluation episodes per run (default 100)"
     )
     ex.add_argument(
-        "--ray", default=None, metavar="ADDRESS", help="run on a Ray cluster (needs Ray)"
+        "--models",
+        default=None,
+        metavar="ROWS",
+        help="run only these rows, comma-separated: for table1 drl, residual-drl, dr-mpc, "
+        "dr-mpc-ood and the baselines orca, heuristic; for table2 base, no-r_pa, no-r_dev, "
+        "no-r_goal, no-r_cor-col, no-r_act, no-r_hum-col, no-r_dist (default all). Runs of "
+        "earlier calls in the same --out stay in the tables",
+    )
+    ex.add_argument(
+        "--seed-list",
+        default=None,
+        metavar="SEEDS",
+        help="train exactly these seeds, comma-separated (e.g. 0,2), instead of 0..--seeds-1",
+    )
+    ex.add_argument(
+        "--ray",
+        default=None,
+        metavar="ADDRESS",
+        help="run each job as a task on a Ray cluster (needs the ray extra): auto, "
+        "ray://HOST:10001, HOST:6379, or local (a Ray instance on this machine). Workers need "
+        "drmpc installed, not the --out folder: files travel through Ray",
+    )
+    ex.add_argument(
+        "--ray-cpus",
+        type=int,
+        default=1,
+        help="CPUs (and torch threads) each Ray task reserves (default 1)",
     )
     ex.set_defaults(func=_cmd_experiment)
 

@@ -1,4 +1,6 @@
 import json
+import shutil
+import sys
 
 import pytest
 
@@ -11,6 +13,7 @@ from drmpc.experiments.grid import (
     spec_config,
     table1_grid,
     table2_grid,
+    table_grid,
 )
 from drmpc.experiments.tables import collect_rows, format_markdown, write_tables
 from drmpc.rl.io import read_metrics
@@ -156,11 +159,17 @@ def test_rerun_skips_completed_runs(table1):
     assert {p: p.stat().st_mtime_ns for p in before} == before
 
 
-def test_cli_rejects_ray_and_a_folder_of_another_config(table1, tmp_path, capsys):
+def test_cli_rejects_ray_when_missing_and_a_folder_of_another_config(
+    table1, tmp_path, monkeypatch, capsys
+):
     root, _ = table1
-    assert main(["experiment", "table1", "--out", str(tmp_path / "r"), "--ray", "x:6379"]) == 2
+    with monkeypatch.context() as m:
+        m.setitem(sys.modules, "ray", None)  # `import ray` raises ImportError
+        argv = ["experiment", "table1", "--out", str(tmp_path / "r"), "--ray", "x:6379"]
+        assert main(argv) == 2
     err = capsys.readouterr().err.strip()
-    assert "\n" not in err and "Ray is an optional extra that is not installed" in err
+    assert "\n" not in err and "--ray x:6379: Ray is an optional extra that is not installed" in err
+    assert "drmpc[ray]" in err
     assert not (tmp_path / "r").exists()
     # The fixture's runs were trained with FAST; the CLI's defaults differ, so neither
     # skipping nor resuming them may mix them into this grid.
@@ -225,11 +234,82 @@ def test_interrupted_run_resumes_and_a_failing_run_does_not_stop_the_grid(tmp_pa
     assert [r["status"] for r in grid["runs"]] == ["failed", "resumed"]
 
     files = write_tables(tmp_path, "ablation")
-    assert "| broken | - | - | - | - | - | - | 0/1 |" in files.text
-    assert "| Base |" in files.text and "Incomplete rows" in files.text
+    assert "| broken |" not in files.text  # no complete run: named under the table instead
+    assert "Not shown, no complete run yet: broken." in files.text
+    assert "| Base |" in files.text and "fewer seeds" not in files.text
+    assert [line.split(",")[0] for line in files.csv.read_text().splitlines()] == ["name", "base"]
     assert files.curves is not None and files.curves.is_file()  # names differ from models
 
     again = run_grid(
         [broken, good], tmp_path, workers=0, eval_episodes=1, base_overrides=FAST, verbose=False
     )
     assert [r.status for r in again.runs] == ["failed", "skipped"]
+
+
+def test_table_grid_runs_only_the_chosen_rows_in_the_paper_order():
+    specs, baselines = table_grid("table1", [0, 2], 10, ["dr-mpc-ood", "orca", "dr-mpc"])
+    assert [s.run_id for s in specs] == [
+        "dr-mpc-seed0", "dr-mpc-ood-seed0", "dr-mpc-seed2", "dr-mpc-ood-seed2",
+    ]  # fmt: skip
+    assert baselines == ("orca",)
+    assert table_grid("table1", 1, 10) == (table1_grid(1, 10), ("orca", "heuristic"))
+    assert table_grid("table1", 1, 10, ["heuristic"]) == ([], ("heuristic",))
+    specs, baselines = table_grid("table2", [1], 10, ["no-r_dist", "base"])
+    assert [(s.run_id, s.overrides) for s in specs] == [
+        ("base-seed1", ()),
+        ("no-r_dist-seed1",
+         (("env.reward.disturbance_speed", 0.0), ("env.reward.disturbance_heading", 0.0))),
+    ]  # fmt: skip
+    assert baselines == ()
+    with pytest.raises(ValueError, match="unknown row 'base' for table1; valid: orca, heuristic, "
+                       "drl, residual-drl, dr-mpc, dr-mpc-ood$"):  # fmt: skip
+        table_grid("table1", 1, 10, ["dr-mpc", "base"])
+    with pytest.raises(ValueError, match="valid: base, no-r_pa, no-r_dev, no-r_goal"):
+        table2_grid(1, 10, ["dr-mpc"])
+    with pytest.raises(ValueError, match="must not be negative"):
+        table_grid("table1", [-1], 10, ["orca"])
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--models", "dr-mpc,dr-mpcc"], "unknown row 'dr-mpcc' for table1; valid: orca, "),
+        (["--models", ","], "--models needs a comma-separated list"),
+        (["--seed-list", "0,x"], "--seed-list takes integers like 0,2"),
+        (["--ray-cpus", "0"], "--ray-cpus must be at least 1"),
+    ],
+)
+def test_cli_rejects_bad_partial_grids_in_one_line(tmp_path, capsys, argv, message):
+    assert main(["experiment", "table1", "--out", str(tmp_path / "g"), *argv]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and message in err
+    assert not (tmp_path / "g").exists()
+
+
+def test_parts_of_a_grid_add_up_and_the_table_says_how_many_seeds_each_row_has(
+    table1, tmp_path, monkeypatch, capsys
+):
+    import drmpc.experiments.grid as grid
+
+    src, _ = table1
+    root = tmp_path / "table1"
+    shutil.copytree(src, root)  # the fixture's complete seed 0, as if from an earlier session
+    real = grid.run_grid
+    monkeypatch.setattr(grid, "run_grid", lambda *a, **k: real(*a, base_overrides=FAST, **k))
+    argv = ["experiment", "table1", "--models", "dr-mpc", "--seed-list", "1", "--steps",
+            str(STEPS), "--episodes", "2", "--workers", "0", "--out", str(root)]  # fmt: skip
+    assert main(argv) == 0
+    out, err = capsys.readouterr()
+    assert "1 runs, 0 baselines" in err and "1 to do (fresh)" in err
+    listed = json.loads((root / "grid.json").read_text())
+    assert [r["run_id"] for r in listed["runs"]] == [
+        "drl-seed0", "residual-drl-seed0", "dr-mpc-seed0", "dr-mpc-ood-seed0", "dr-mpc-seed1",
+    ]  # fmt: skip
+    assert [b["name"] for b in listed["baselines"]] == ["orca", "heuristic"]
+    assert listed["seeds"] == [0, 1]
+    rows = {r.name: (r.runs, r.expected) for r in collect_rows(root)}
+    assert rows == {"orca": (1, 1), "heuristic": (1, 1), "drl": (1, 2),
+                    "residual-drl": (1, 2), "dr-mpc": (2, 2), "dr-mpc-ood": (1, 2)}  # fmt: skip
+    assert "| DR-MPC | " in out and " | 2 |" in out and "| DRL |" in out and " | 1/2 |" in out
+    assert "fewer seeds than the grid's (done/planned): DRL (1/2), Residual DRL (1/2), " in out
+    assert "over 5 complete runs" in out

@@ -16,6 +16,10 @@ EVAL_SEED_OFFSET = 1_000_003
 small integers used directly, so the two never overlap for seeds below 1000."""
 
 
+StepCallback = Callable[[Observation, float, Observation, bool, bool, dict[str, Any]], None]
+"""``on_step(obs, reward, next_obs, terminated, truncated, info)`` of :func:`run_episode`."""
+
+
 class Policy(Protocol):
     """What ``simulate`` and ``evaluate`` drive (docs/interfaces.md)."""
 
@@ -78,8 +82,19 @@ def run_episode(
     seed: int,
     leg: int,
     on_frame: Callable[[np.ndarray], None] | None = None,
+    on_step: StepCallback | None = None,
 ) -> EpisodeRecord:
-    """Run one episode from a fresh reset and record its outcome."""
+    """Run one episode from a fresh reset and record its outcome.
+
+    Args:
+        env: the environment.
+        policy: what acts.
+        seed: the reset seed.
+        leg: which of the scenario's paths.
+        on_frame: receives every rendered frame.
+        on_step: receives every step's ``(obs, reward, next_obs, terminated, truncated,
+            info)`` (the executed action is ``info["executed_action"]``).
+    """
     obs, _ = env.reset(seed=seed, options={"leg": leg})
     policy.reset()
     path_length = env.episode_path_length
@@ -97,7 +112,10 @@ def run_episode(
     while True:
         action = policy.act(obs, env)
         min_ttc = min(min_ttc, time_to_collision(env, contact))
+        prev = obs
         obs, reward, terminated, truncated, info = env.step(action)
+        if on_step is not None:
+            on_step(prev, float(reward), obs, bool(terminated), bool(truncated), info)
         poses.append(env.pose)
         speeds.append(float(info["executed_action"][0]))
         total_reward += reward
@@ -180,11 +198,14 @@ def run_episodes(
     seed: int = 0,
     on_frame: Callable[[np.ndarray], None] | None = None,
     progress: Callable[[EpisodeRecord], None] | None = None,
+    on_step: StepCallback | None = None,
 ) -> list[EpisodeRecord]:
     """Run ``episodes`` seeded episodes, cycling through the scenario's paths."""
     records = []
     for i, s in enumerate(evaluation_seeds(seed, episodes)):
-        rec = run_episode(env, policy, s, leg=i % len(env.paths), on_frame=on_frame)
+        rec = run_episode(
+            env, policy, s, leg=i % len(env.paths), on_frame=on_frame, on_step=on_step
+        )
         records.append(rec)
         if progress is not None:
             progress(rec)

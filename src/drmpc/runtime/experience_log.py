@@ -8,6 +8,10 @@ transitions for training offline. Messages are JSON on three topics:
 * ``/drmpc/inputs``: ``{"t", "pose", "velocity", "people"}``
 * ``/drmpc/decision``: the command's fields (``v``, ``w``, ``mode``, ``ood``, ...)
 * ``/drmpc/state``: the observation dict (lists of numbers; see docs/interfaces.md)
+* ``/drmpc/transition``: ``{"obs", "action", "reward", "next_obs", "terminated",
+  "truncated", "cell", "reward_terms"}``, one stored experience tuple (s, a, r, s'), what
+  ``drmpc train --from-log`` learns from. Whoever runs the loop supplies the reward: the
+  simulator's (``drmpc simulate --log``), or the robot's own reward computation.
 
 Log time is the tick time in nanoseconds. The file is written incrementally, so a crash
 loses at most the messages still buffered in the open chunk.
@@ -25,7 +29,9 @@ import numpy as np
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
-TOPICS = ("/drmpc/inputs", "/drmpc/decision", "/drmpc/state")
+TOPICS = ("/drmpc/inputs", "/drmpc/decision", "/drmpc/state", "/drmpc/transition")
+TRANSITION_KEYS = ("obs", "action", "reward", "next_obs", "terminated")
+"""Fields every ``/drmpc/transition`` message must carry."""
 _SCHEMA = json.dumps({"type": "object"}).encode()
 
 
@@ -112,6 +118,47 @@ class ExperienceLogWriter:
         if state is not None:
             self._write("/drmpc/state", t, dict(state))
 
+    def log_transition(
+        self,
+        t: float,
+        obs: Mapping[str, np.ndarray],
+        action: Sequence[float] | np.ndarray,
+        reward: float,
+        next_obs: Mapping[str, np.ndarray],
+        terminated: bool,
+        truncated: bool = False,
+        cell: int = -1,
+        reward_terms: Mapping[str, float] | None = None,
+    ) -> None:
+        """Record one experience tuple (s, a, r, s') for offline training.
+
+        Args:
+            t: time of s' (the end of the step), seconds.
+            obs: s, the observation the action was chosen in.
+            action: the executed (v, w), after any safety override.
+            reward: r, the summed reward of the step.
+            next_obs: s'.
+            terminated: s' is terminal (no bootstrapping from it).
+            truncated: the episode was cut without a terminal state (bootstrapping
+                continues; stored for completeness).
+            cell: the DR-MPC action cell that produced the action (-1 if none).
+            reward_terms: the reward's named terms, if known.
+        """
+        self._write(
+            "/drmpc/transition",
+            t,
+            {
+                "obs": dict(obs),
+                "action": np.asarray(action, dtype=float).reshape(2),
+                "reward": float(reward),
+                "next_obs": dict(next_obs),
+                "terminated": bool(terminated),
+                "truncated": bool(truncated),
+                "cell": int(cell),
+                "reward_terms": dict(reward_terms or {}),
+            },
+        )
+
     def close(self) -> None:
         """Finish the file (writes the summary section)."""
         self._writer.finish()
@@ -147,15 +194,99 @@ def read_experience_log(path: str | Path) -> Iterator[tuple[str, float, dict[str
             ) from exc
 
 
+def _observation(msg: Mapping[str, Any]) -> dict[str, np.ndarray]:
+    return {
+        k: np.asarray(v, dtype=np.int64 if k == "human_lengths" else np.float32)
+        for k, v in msg.items()
+    }
+
+
 def load_states(path: str | Path) -> list[dict[str, np.ndarray]]:
     """The logged observation dicts in order (float32 arrays; ``human_lengths`` int64)."""
-    out = []
-    for topic, _t, msg in read_experience_log(path):
-        if topic == "/drmpc/state":
-            out.append(
-                {
-                    k: np.asarray(v, dtype=np.int64 if k == "human_lengths" else np.float32)
-                    for k, v in msg.items()
-                }
+    return [
+        _observation(msg) for topic, _t, msg in read_experience_log(path) if topic == "/drmpc/state"
+    ]
+
+
+@dataclasses.dataclass(frozen=True)
+class LoggedTransition:
+    """One ``/drmpc/transition`` message, as arrays.
+
+    Attributes:
+        t: log time, seconds.
+        obs: s.
+        action: the executed (v, w), float32.
+        reward: r.
+        next_obs: s'.
+        terminated: s' is terminal.
+        truncated: the episode was cut at s'.
+        cell: DR-MPC cell of the action, -1 if none.
+        reward_terms: the named reward terms, possibly empty.
+    """
+
+    t: float
+    obs: dict[str, np.ndarray]
+    action: np.ndarray
+    reward: float
+    next_obs: dict[str, np.ndarray]
+    terminated: bool
+    truncated: bool
+    cell: int
+    reward_terms: dict[str, float]
+
+
+def load_transitions(path: str | Path) -> list[LoggedTransition]:
+    """The logged experience tuples in order.
+
+    Raises:
+        FileNotFoundError: no such file.
+        ValueError: not a readable MCAP file, or a transition message that lacks a field
+            or holds a malformed value (the message's index and the field are named).
+    """
+    out: list[LoggedTransition] = []
+    for topic, t, msg in read_experience_log(path):
+        if topic != "/drmpc/transition":
+            continue
+        where = f"experience log {path}, transition {len(out)}"
+        missing = [k for k in TRANSITION_KEYS if k not in msg]
+        if missing:
+            raise ValueError(f"{where} has no field {missing[0]!r}")
+        try:
+            action = np.asarray(msg["action"], dtype=np.float32).reshape(2)
+            reward = float(msg["reward"])
+            obs, next_obs = _observation(msg["obs"]), _observation(msg["next_obs"])
+        except (TypeError, ValueError, AttributeError) as exc:
+            raise ValueError(f"{where} is malformed ({exc})") from exc
+        if not (np.all(np.isfinite(action)) and np.isfinite(reward)):
+            raise ValueError(f"{where} has a non-finite action or reward")
+        out.append(
+            LoggedTransition(
+                t=t,
+                obs=obs,
+                action=action,
+                reward=reward,
+                next_obs=next_obs,
+                terminated=bool(msg["terminated"]),
+                truncated=bool(msg.get("truncated", False)),
+                cell=int(msg.get("cell", -1)),
+                reward_terms={str(k): float(v) for k, v in (msg.get("reward_terms") or {}).items()},
             )
+        )
     return out
+
+
+def read_metadata(path: str | Path) -> dict[str, str]:
+    """The ``drmpc`` metadata record of a log (empty when it has none)."""
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"experience log {p} does not exist")
+    with p.open("rb") as f:
+        try:
+            for record in make_reader(f).iter_metadata():
+                if record.name == "drmpc":
+                    return dict(record.metadata)
+        except Exception as exc:  # the mcap reader raises its own error types
+            raise ValueError(
+                f"experience log {p} is not a readable MCAP file ({type(exc).__name__})"
+            ) from exc
+    return {}

@@ -1,27 +1,42 @@
-"""Policy checkpoints written by ``drmpc train``, loaded as policies for simulate/evaluate.
+"""Policy checkpoints written by ``drmpc train``: one loader for simulation and the robot.
 
 A policy checkpoint holds the model kind, the full experiment config and the actor's weights
 (``dr-mpc-ood`` also its OOD index, so that the deployed policy runs the same safety
 pipeline). Loading uses ``torch.load(weights_only=True)`` through
 :func:`drmpc.rl.io.load_checkpoint`: nothing in the file can execute code.
+
+:func:`load_policy_checkpoint` reads a checkpoint without a simulator (it is what the
+real-robot controller uses, so this module never imports the simulator or the trainer);
+:func:`load_policy` wraps it for ``simulate``/``evaluate``, checking that the network's
+inputs fit an environment. :func:`apply_policy_weights` swaps new weights into a loaded
+network (the actor-learner mode's weight updates), validating them first.
 """
 
 from __future__ import annotations
 
+import math
+import os
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
 
+from drmpc.control.mpc import MPCConfig
 from drmpc.rl.io import CheckpointError, load_checkpoint
 from drmpc.safety.heuristic import HeuristicConfig, HeuristicPolicy
-from drmpc.safety.ood import KNNOODDetector
+from drmpc.safety.ood import KNNOODDetector, OODConfig
+from drmpc.sim.config import CrowdConfig, ObservationConfig, RobotConfig, TerminationConfig
 
 if TYPE_CHECKING:
     from drmpc.obs.builder import Observation
     from drmpc.rl.agents import Agent
     from drmpc.sim.env import PathCrowdEnv
+
+MODELS: tuple[str, ...] = ("dr-mpc", "dr-mpc-ood", "drl", "residual-drl")
+"""Model kinds a policy checkpoint may hold (those ``drmpc train`` trains)."""
 
 
 STRUCTURAL_FIELDS = {
@@ -82,6 +97,185 @@ class LearnedPolicy:
         return np.asarray(action, dtype=np.float64)
 
 
+@dataclass
+class CheckpointPolicy:
+    """A policy checkpoint loaded without a simulator.
+
+    Attributes:
+        path: the file.
+        kind: model kind (``dr-mpc``, ``dr-mpc-ood``, ``drl``, ``residual-drl``).
+        step: the data step it was written at.
+        agent: the agent holding the loaded actor (in eval mode).
+        detector: the OOD detector of a ``dr-mpc-ood`` checkpoint, else ``None``.
+        obs: the observation config it was trained with.
+        robot: the robot config it was trained with.
+        mpc: the MPC config of its training environment.
+        termination: the termination config of its training environment.
+        human_radius: the crowd radius of its training environment.
+        node_spacing: the path node spacing of its training environment.
+    """
+
+    path: str
+    kind: str
+    step: int
+    agent: Agent
+    detector: KNNOODDetector | None
+    obs: ObservationConfig
+    robot: RobotConfig
+    mpc: MPCConfig
+    termination: TerminationConfig
+    human_radius: float
+    node_spacing: float
+
+
+def load_policy_checkpoint(
+    path: str | os.PathLike[str],
+    device: str = "cpu",
+    check: Callable[[ObservationConfig, RobotConfig], None] | None = None,
+) -> CheckpointPolicy:
+    """Load a policy checkpoint written by ``drmpc train`` (no simulator needed).
+
+    The agent is built from the checkpoint's own saved config; only the parts the policy
+    needs are read (observation layout, robot, MPC, termination, crowd radius, node spacing,
+    agent and OOD settings), so the simulator is never imported.
+
+    Args:
+        path: the checkpoint file.
+        device: torch device for the actor.
+        check: called with the trained observation and robot configs before the network is
+            built; raises :class:`CheckpointError` to reject them (``load_policy`` checks
+            them against an environment).
+
+    Returns:
+        The loaded :class:`CheckpointPolicy`.
+
+    Raises:
+        CheckpointError: missing, corrupt, not a policy checkpoint, an unknown model, an
+            unusable config, or weights that do not fit the network.
+    """
+    from drmpc.config_io import from_dict
+    from drmpc.rl.agents import Agent, AgentConfig
+
+    data = load_checkpoint(os.fspath(path), kind="policy")
+    kind = str(data.get("model"))
+    if kind not in MODELS:
+        raise CheckpointError(f"checkpoint {path} holds an unknown model {kind!r}")
+    cfg = data.get("config")
+    if not isinstance(cfg, dict):
+        raise CheckpointError(f"checkpoint {path} has no config")
+    env = cfg.get("env", {})
+    try:
+        if not isinstance(env, dict):
+            raise ValueError("config field env must be a mapping")
+        obs = from_dict(ObservationConfig, env.get("obs", {}), "env.obs")
+        robot = from_dict(RobotConfig, env.get("robot", {}), "env.robot")
+        mpc = from_dict(MPCConfig, env.get("mpc", {}), "env.mpc")
+        term = from_dict(TerminationConfig, env.get("termination", {}), "env.termination")
+        crowd = from_dict(CrowdConfig, env.get("crowd", {}), "env.crowd")
+        agent_cfg = from_dict(AgentConfig, cfg.get("agent", {}), "agent")
+        ood_cfg = from_dict(OODConfig, cfg.get("ood", {}), "ood")
+        node_spacing = float(env.get("node_spacing", 0.2))
+    except (ValueError, TypeError, AttributeError) as exc:
+        raise CheckpointError(f"checkpoint {path} has an unusable config: {exc}") from exc
+    if check is not None:
+        check(obs, robot)
+    agent = Agent(kind, agent_cfg, obs, robot, torch.device(device), seed=0)
+    detector = KNNOODDetector(ood_cfg) if kind == "dr-mpc-ood" else None
+    apply_policy_weights(
+        agent, detector, data.get("actor"), data.get("ood", {}), f"checkpoint {path}"
+    )
+    agent.actor.eval()
+    return CheckpointPolicy(
+        path=str(path),
+        kind=kind,
+        step=int(data.get("step", -1)),
+        agent=agent,
+        detector=detector,
+        obs=obs,
+        robot=robot,
+        mpc=mpc,
+        termination=term,
+        human_radius=float(crowd.radius),
+        node_spacing=node_spacing,
+    )
+
+
+def apply_policy_weights(
+    agent: Agent,
+    detector: KNNOODDetector | None,
+    actor: Any,
+    ood: Any,
+    source: str,
+) -> None:
+    """Swap an actor state dict (and an OOD index) into a loaded policy, all or nothing.
+
+    Everything is checked before anything changes, so a rejected update leaves the running
+    policy as it was (``Module.load_state_dict`` alone would copy the tensors that fit and
+    then raise).
+
+    Args:
+        agent: the agent whose actor receives the weights.
+        detector: the policy's OOD detector, ``None`` for models without one.
+        actor: the actor's state dict (parameter name to tensor).
+        ood: the detector's :meth:`~drmpc.safety.ood.KNNOODDetector.state_dict` (``{}``: not
+            fitted); ``None`` keeps the detector's index. Ignored without a detector.
+        source: what the weights came from, for error messages (``"checkpoint x.pt"``).
+
+    Raises:
+        CheckpointError: weights that do not fit the network (names the tensors), or an
+            unusable OOD state.
+    """
+    kind = agent.kind
+    if not isinstance(actor, Mapping):
+        raise CheckpointError(f"{source} does not match the {kind} network: no actor weights")
+    own = agent.actor.state_dict()
+    missing = sorted(set(own) - set(actor))
+    unexpected = sorted(set(actor) - set(own))
+    problems = []
+    if missing:
+        problems.append("missing " + ", ".join(missing[:3]) + (" ..." if len(missing) > 3 else ""))
+    if unexpected:
+        problems.append(
+            "unexpected " + ", ".join(unexpected[:3]) + (" ..." if len(unexpected) > 3 else "")
+        )
+    for name in sorted(set(own) & set(actor)):
+        value = actor[name]
+        if not isinstance(value, torch.Tensor):
+            problems.append(f"{name} is a {type(value).__name__}, not a tensor")
+        elif tuple(value.shape) != tuple(own[name].shape):
+            problems.append(
+                f"{name} has shape {tuple(value.shape)}, the network's is {tuple(own[name].shape)}"
+            )
+        elif not value.is_floating_point() and own[name].is_floating_point():
+            problems.append(f"{name} has dtype {value.dtype}, the network's is {own[name].dtype}")
+    if problems:
+        raise CheckpointError(
+            f"{source} does not match the {kind} network: {'; '.join(problems[:4])}"
+        )
+    if detector is not None and ood is not None:
+        _check_ood_state(ood, detector.dim, source)
+    agent.actor.load_state_dict(dict(actor))
+    if detector is not None and ood is not None:
+        detector.load_state_dict(dict(ood))
+
+
+def _check_ood_state(ood: Any, dim: int, source: str) -> None:
+    if not isinstance(ood, Mapping):
+        raise CheckpointError(f"{source} has an unusable OOD state: not a mapping")
+    if not ood:
+        return
+    vectors, pair = ood.get("vectors"), ood.get("pair_distance")
+    if not (isinstance(vectors, np.ndarray) and vectors.ndim == 2 and vectors.shape[1] == dim):
+        shape = getattr(vectors, "shape", type(vectors).__name__)
+        raise CheckpointError(
+            f"{source} has an unusable OOD state: vectors must be an (n, {dim}) array, got {shape}"
+        )
+    if not isinstance(pair, (int, float)) or not math.isfinite(pair):
+        raise CheckpointError(
+            f"{source} has an unusable OOD state: pair_distance must be a finite number"
+        )
+
+
 def load_policy(path: str | Path, env: PathCrowdEnv, device: str = "cpu") -> LearnedPolicy:
     """Load a policy checkpoint for ``env``.
 
@@ -89,41 +283,24 @@ def load_policy(path: str | Path, env: PathCrowdEnv, device: str = "cpu") -> Lea
         CheckpointError: corrupt file, not a policy checkpoint, or trained with an
             observation or robot configuration that differs from ``env``'s.
     """
-    from drmpc.config_io import from_dict
-    from drmpc.rl.agents import Agent
-    from drmpc.rl.trainer import ExperimentConfig
 
-    data = load_checkpoint(path, kind="policy")
-    try:
-        cfg = from_dict(ExperimentConfig, data["config"])
-    except (KeyError, ValueError, TypeError) as exc:
-        raise CheckpointError(f"checkpoint {path} has an unusable config: {exc}") from exc
-    for part, fields in STRUCTURAL_FIELDS.items():
-        trained, here = getattr(cfg.env, part), getattr(env.config, part)
-        diff = [f for f in fields if getattr(trained, f) != getattr(here, f)]
-        if diff:
-            raise CheckpointError(
-                f"checkpoint {path} was trained with a different {part} config "
-                f"(fields {', '.join(diff)}); evaluate it with the same settings"
-            )
-    kind = str(data["model"])
-    agent = Agent(kind, cfg.agent, cfg.env.obs, cfg.env.robot, torch.device(device), seed=0)
-    try:
-        agent.actor.load_state_dict(data["actor"])
-    except RuntimeError as exc:
-        first = str(exc).splitlines()[0]
-        raise CheckpointError(
-            f"checkpoint {path} does not match the {kind} network: {first}"
-        ) from exc
-    agent.actor.eval()
-    detector = heuristic = None
-    if kind == "dr-mpc-ood":
-        detector = KNNOODDetector(cfg.ood)
-        detector.load_state_dict(data.get("ood", {}))
+    def check(obs: ObservationConfig, robot: RobotConfig) -> None:
+        for part, trained in (("obs", obs), ("robot", robot)):
+            here = getattr(env.config, part)
+            diff = [f for f in STRUCTURAL_FIELDS[part] if getattr(trained, f) != getattr(here, f)]
+            if diff:
+                raise CheckpointError(
+                    f"checkpoint {path} was trained with a different {part} config "
+                    f"(fields {', '.join(diff)}); evaluate it with the same settings"
+                )
+
+    ckpt = load_policy_checkpoint(path, device, check)
+    heuristic = None
+    if ckpt.detector is not None:
         c = env.config
         heuristic = HeuristicPolicy(
             HeuristicConfig.from_env(
                 c.robot, c.crowd, c.termination, env.spec_scenario.corridor_width
             )
         )
-    return LearnedPolicy(agent, kind, detector, heuristic, str(path))
+    return LearnedPolicy(ckpt.agent, ckpt.kind, ckpt.detector, heuristic, str(path))

@@ -103,14 +103,15 @@ from numpy.typing import ArrayLike, NDArray
 
 from drmpc.control.mpc import MPCConfig, MPCTracker
 from drmpc.obs.builder import Observation, ObservationBuilder
+from drmpc.policy.checkpoint import CheckpointPolicy, apply_policy_weights, load_policy_checkpoint
 from drmpc.rl.io import CheckpointError
 from drmpc.safety.heuristic import HeuristicConfig, HeuristicPolicy
-from drmpc.safety.ood import KNNOODDetector, OODConfig
+from drmpc.safety.ood import KNNOODDetector
 from drmpc.scenario.path import Localisation, Path
 from drmpc.sim.config import CrowdConfig, ObservationConfig, RobotConfig, TerminationConfig
 
 if TYPE_CHECKING:
-    from drmpc.rl.agents import Agent
+    from drmpc.runtime.streaming import PolicyWeights
 
 FloatArray = NDArray[np.float64]
 
@@ -137,8 +138,6 @@ MODES: tuple[str, ...] = (
 
 BUILTIN_POLICIES: tuple[str, ...] = ("mpc", "heuristic")
 """Policy names :class:`Controller` accepts besides a checkpoint file."""
-
-_MODELS = ("dr-mpc", "dr-mpc-ood", "drl", "residual-drl")
 
 # Fields that only describe the simulator's artificial realism ("Sim Model Adjusted"): on a
 # real robot the delays are the robot's own, so they are neither compared with a checkpoint
@@ -310,43 +309,11 @@ class Command:
 # ------------------------------------------------------------------------ checkpoint loading
 
 
-@dataclass
-class CheckpointPolicy:
-    """A policy checkpoint loaded without a simulator.
-
-    Attributes:
-        path: the file.
-        kind: model kind (``dr-mpc``, ``dr-mpc-ood``, ``drl``, ``residual-drl``).
-        step: the data step it was written at.
-        agent: the agent holding the loaded actor (in eval mode).
-        detector: the OOD detector of a ``dr-mpc-ood`` checkpoint, else ``None``.
-        obs: the observation config it was trained with.
-        robot: the robot config it was trained with.
-        mpc: the MPC config of its training environment.
-        termination: the termination config of its training environment.
-        human_radius: the crowd radius of its training environment.
-        node_spacing: the path node spacing of its training environment.
-    """
-
-    path: str
-    kind: str
-    step: int
-    agent: Agent
-    detector: KNNOODDetector | None
-    obs: ObservationConfig
-    robot: RobotConfig
-    mpc: MPCConfig
-    termination: TerminationConfig
-    human_radius: float
-    node_spacing: float
-
-
 def load_checkpoint_policy(path: str | os.PathLike[str], device: str = "cpu") -> CheckpointPolicy:
     """Load a policy checkpoint written by ``drmpc train`` (no simulator needed).
 
-    The file is read with :func:`drmpc.rl.io.load_checkpoint` (``weights_only``: nothing in
-    it executes); the agent is built from the checkpoint's own saved config, as
-    :func:`drmpc.policy.checkpoint.load_policy` does from an environment's.
+    A thin name for :func:`drmpc.policy.checkpoint.load_policy_checkpoint`, the loader that
+    ``simulate`` and ``evaluate`` use too (``weights_only``: nothing in the file executes).
 
     Args:
         path: the checkpoint file.
@@ -359,59 +326,7 @@ def load_checkpoint_policy(path: str | os.PathLike[str], device: str = "cpu") ->
         CheckpointError: missing, corrupt, not a policy checkpoint, an unknown model, an
             unusable config, or weights that do not fit the network.
     """
-    import torch
-
-    from drmpc.config_io import from_dict
-    from drmpc.rl.agents import Agent, AgentConfig
-    from drmpc.rl.io import load_checkpoint
-
-    data = load_checkpoint(os.fspath(path), kind="policy")
-    kind = str(data.get("model"))
-    if kind not in _MODELS:
-        raise CheckpointError(f"checkpoint {path} holds an unknown model {kind!r}")
-    cfg = data.get("config")
-    if not isinstance(cfg, dict):
-        raise CheckpointError(f"checkpoint {path} has no config")
-    env = cfg.get("env", {})
-    try:
-        if not isinstance(env, dict):
-            raise ValueError("config field env must be a mapping")
-        obs = from_dict(ObservationConfig, env.get("obs", {}), "env.obs")
-        robot = from_dict(RobotConfig, env.get("robot", {}), "env.robot")
-        mpc = from_dict(MPCConfig, env.get("mpc", {}), "env.mpc")
-        term = from_dict(TerminationConfig, env.get("termination", {}), "env.termination")
-        crowd = from_dict(CrowdConfig, env.get("crowd", {}), "env.crowd")
-        agent_cfg = from_dict(AgentConfig, cfg.get("agent", {}), "agent")
-        ood_cfg = from_dict(OODConfig, cfg.get("ood", {}), "ood")
-        node_spacing = float(env.get("node_spacing", 0.2))
-    except (ValueError, TypeError, AttributeError) as exc:
-        raise CheckpointError(f"checkpoint {path} has an unusable config: {exc}") from exc
-    agent = Agent(kind, agent_cfg, obs, robot, torch.device(device), seed=0)
-    try:
-        agent.actor.load_state_dict(data["actor"])
-    except (RuntimeError, KeyError) as exc:
-        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        raise CheckpointError(
-            f"checkpoint {path} does not match the {kind} network: {first}"
-        ) from exc
-    agent.actor.eval()
-    detector = None
-    if kind == "dr-mpc-ood":
-        detector = KNNOODDetector(ood_cfg)
-        detector.load_state_dict(data.get("ood", {}))
-    return CheckpointPolicy(
-        path=str(path),
-        kind=kind,
-        step=int(data.get("step", -1)),
-        agent=agent,
-        detector=detector,
-        obs=obs,
-        robot=robot,
-        mpc=mpc,
-        termination=term,
-        human_radius=float(crowd.radius),
-        node_spacing=node_spacing,
-    )
+    return load_policy_checkpoint(path, device)
 
 
 def _check_matches(path: str, part: str, trained: Any, here: Any) -> None:
@@ -499,6 +414,7 @@ class Controller:
         self._slot_token = np.full(c.max_tracked_people, -1, dtype=np.int64)
         self._slot_of: dict[int, int] = {}
         self._next_token = 0
+        self._weights_version: int | None = None
         self.reset()
 
     # ------------------------------------------------------------------ properties
@@ -595,6 +511,43 @@ class Controller:
         self._path, self._corridor_width = self._make_path(path, width)
         self._heuristic = self._make_heuristic()
         self.reset(s_hint)
+
+    def load_weights(self, weights: PolicyWeights) -> None:
+        """Swap in weights a learner published (call between ticks).
+
+        The actor (and a ``dr-mpc-ood`` policy's OOD index, when the update carries one)
+        change; the histories, the path and the MPC warm start are kept, so the next tick
+        decides with the new network on the same state. The update is checked against the
+        network first and a rejected one leaves the policy as it was.
+
+        Args:
+            weights: an update received by
+                :class:`~drmpc.runtime.streaming.WeightSubscriber`.
+
+        Raises:
+            ValueError: the controller runs ``"mpc"`` or ``"heuristic"`` (no network).
+            CheckpointError: weights for another model kind, or tensors that do not fit the
+                network (named in the message).
+        """
+        ck = self._checkpoint
+        if ck is None:
+            raise ValueError(
+                f"the {self.policy_name!r} policy has no network to update: start the "
+                "controller from a checkpoint"
+            )
+        source = f"weights version {weights.version}"
+        if weights.model != ck.kind:
+            raise CheckpointError(
+                f"{source} are for a {weights.model} network, this controller runs {ck.kind}"
+            )
+        apply_policy_weights(ck.agent, ck.detector, weights.actor, weights.ood, source)
+        ck.agent.actor.eval()
+        self._weights_version = weights.version
+
+    @property
+    def weights_version(self) -> int | None:
+        """Version of the last update :meth:`load_weights` applied (``None``: the checkpoint's)."""
+        return self._weights_version
 
     def tick(
         self,

@@ -1,0 +1,499 @@
+"""Actor-learner training: a learner service and a simulated robot, over ZeroMQ.
+
+The paper's hardware training (Section VII) runs the learner on another computer: the
+robot streams its experience and "inference model weights are periodically updated";
+"after every 500 experience tuples, we paused data collection to allow the model to
+update, performing twice as many training updates as environment samples".
+
+:class:`LearnerService` is that computer: it builds the agent, the replay buffer and (for
+``dr-mpc-ood``) the OOD detector from an :class:`~drmpc.rl.trainer.ExperimentConfig`, adds
+every received transition, runs the trainer's updates (``updates_per_step`` per transition
+after warm-up, :func:`drmpc.rl.trainer.learn`), refits the OOD index on the trainer's
+schedule, publishes weights, and writes ``config.json``, ``metrics.jsonl``, policy
+snapshots ``policy_step<N>.pt``, ``checkpoint.pt`` and ``final.pt`` into its run folder
+(``final.pt`` loads like any ``drmpc train`` output). Transitions are learned from one at a
+time in arrival order, so the update schedule is the trainer's, whatever the network does.
+
+:class:`SimActor` is the robot, played by the simulator: it acts through the trainer's own
+:func:`~drmpc.rl.trainer.choose_action` (exploring; OOD + CVMM for ``dr-mpc-ood``), streams
+every stored transition (the soft-reset recovery steps never leave the environment) and
+swaps in new weights between steps. The wire format and the robot-side client are in
+:mod:`drmpc.runtime.streaming`; a real robot uses the same client with
+:meth:`drmpc.runtime.controller.Controller.load_weights`.
+
+Publications (each a :class:`~drmpc.runtime.streaming.PolicyWeights`): at start (version 0),
+after every ``publish_every`` updates, after each OOD refit, after every ``pause_every``
+transitions (the robot is waiting), and at the end; plus a republication of the newest on
+each ``sync`` request.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import zmq
+
+from drmpc.config_io import from_dict, to_dict
+from drmpc.policy.checkpoint import apply_policy_weights
+from drmpc.rl.agents import Agent, make_agent
+from drmpc.rl.buffer import ReplayBuffer, observation_shapes
+from drmpc.rl.io import MetricsLog, atomic_write_json, save_checkpoint
+from drmpc.rl.trainer import (
+    ExperimentConfig,
+    Rolling,
+    choose_action,
+    learn,
+    make_heuristic,
+    policy_payload,
+    refit_ood,
+    stored_action,
+    validate,
+)
+from drmpc.runtime.streaming import (
+    PolicyWeights,
+    RobotLink,
+    StreamConfig,
+    StreamError,
+    Transition,
+    decode_robot_message,
+    encode_weights,
+    endpoints,
+)
+from drmpc.safety.ood import KNNOODDetector
+from drmpc.sim.env import PathCrowdEnv
+from drmpc.sim.rewards import REWARD_TERMS
+
+REMOTE_MODELS = ("dr-mpc", "dr-mpc-ood")
+"""Models the actor-learner mode trains (the paper trained DR-MPC on its robot)."""
+
+PAPER_PAUSE_EVERY = 500
+"""The paper's pause schedule: data collection pauses after every 500 transitions."""
+
+
+@dataclass(frozen=True)
+class LearnerConfig:
+    """The learner service's transport and publication settings.
+
+    Attributes:
+        bind: endpoint the robot connects to (``tcp://*:5555``; the weights go out on the
+            next port, see :func:`drmpc.runtime.streaming.endpoints`). Ours.
+        pause_every: make the robot pause after every this many transitions until their
+            updates are done and the new weights are out (paper: 500; 0, the default:
+            never pause, the robot acts on whatever weights it has).
+        publish_every: learner updates between weight publications (ours: 100, i.e. every
+            50 transitions at two updates each, about 12 s of the simulator's 4 Hz steps).
+        republish_min_s: a ``sync`` request within this many seconds of the last publication
+            is not answered again (ours: 0.25 s, half the robot's request interval).
+        queue_limit: received messages ZeroMQ holds while the learner is busy (10,000).
+    """
+
+    bind: str = "tcp://*:5555"
+    pause_every: int = 0
+    publish_every: int = 100
+    republish_min_s: float = 0.25
+    queue_limit: int = 10_000
+
+    def __post_init__(self) -> None:
+        endpoints(self.bind)
+        if self.pause_every < 0:
+            raise ValueError(f"pause_every must be >= 0, got {self.pause_every}")
+        if self.publish_every < 1:
+            raise ValueError(f"publish_every must be >= 1, got {self.publish_every}")
+        if not (math.isfinite(self.republish_min_s) and self.republish_min_s >= 0):
+            raise ValueError(f"republish_min_s must be >= 0, got {self.republish_min_s}")
+        if self.queue_limit < 1:
+            raise ValueError(f"queue_limit must be >= 1, got {self.queue_limit}")
+
+
+class LearnerService:
+    """Learns from transitions streamed by a robot and publishes its weights.
+
+    Stops after ``cfg.train.steps`` transitions, on the robot's ``bye``, when ``stop`` (of
+    :meth:`serve`) is set, or on ``KeyboardInterrupt``; every stop writes ``final.pt``,
+    publishes the final weights and closes the sockets.
+
+    Args:
+        cfg: the experiment configuration (``train.steps`` is the number of transitions to
+            learn from; the env settings are sent to the robot).
+        out_dir: run folder (created).
+        config: transport and publication settings.
+        progress: show a progress bar on stderr.
+
+    Raises:
+        ValueError: an unusable configuration or a model other than :data:`REMOTE_MODELS`.
+        RuntimeError: an endpoint that cannot be bound (named).
+    """
+
+    def __init__(
+        self,
+        cfg: ExperimentConfig,
+        out_dir: str | Path,
+        config: LearnerConfig | None = None,
+        progress: bool = False,
+    ):
+        validate(cfg)
+        t = cfg.train
+        if t.model not in REMOTE_MODELS:
+            raise ValueError(
+                f"the actor-learner mode trains {' or '.join(REMOTE_MODELS)}, not {t.model!r}"
+            )
+        self.cfg = cfg
+        self.config = config or LearnerConfig()
+        self.out = Path(out_dir)
+        self.progress = progress
+        if t.threads > 0:
+            torch.set_num_threads(t.threads)
+        self.device = torch.device(t.device)
+        torch.manual_seed(t.seed)
+        self.rng = np.random.default_rng(t.seed + 7919)
+        # The agent needs no environment: make_agent reads only the env config.
+        self.agent = make_agent(t.model, cfg.agent, cfg.env, None, self.device)
+        self.buffer = ReplayBuffer(cfg.env.obs, t.buffer_capacity)
+        self.detector = KNNOODDetector(cfg.ood) if t.model == "dr-mpc-ood" else None
+        self.expected = observation_shapes(cfg.env.obs)
+        self.rolling = Rolling(t.window)
+        self.transitions = 0
+        """Transitions learned from (added, and their updates done)."""
+        self.updates = 0
+        """Learner updates done."""
+        self.version = -1
+        """Version of the last publication (-1: none yet)."""
+        self.rejected = 0
+        """Received messages dropped as malformed."""
+        self.last_rejection: str | None = None
+        self._sums: dict[str, float] = {}
+        self._count = 0
+        self._timing = {"update": 0.0, "publish": 0.0, "publishes": 0.0}
+        self._updates_at_publish = 0
+        self._logged = 0
+        self._published: list[bytes] | None = None
+        self._published_at = -math.inf
+        self.weights_bytes = 0
+        """Size of the last weight message in bytes."""
+        self.out.mkdir(parents=True, exist_ok=True)
+        atomic_write_json(self.out / "config.json", to_dict(cfg))
+        atomic_write_json(self.out / "learner.json", to_dict(self.config))
+        self._ctx = zmq.Context()
+        t_ep, w_ep = endpoints(self.config.bind)
+        self._pull = self._ctx.socket(zmq.PULL)
+        self._pull.setsockopt(zmq.RCVHWM, self.config.queue_limit)
+        self._pub = self._ctx.socket(zmq.PUB)
+        # A slow subscriber only ever needs the newest weights: keep few in flight.
+        self._pub.setsockopt(zmq.SNDHWM, 4)
+        self._pub.setsockopt(zmq.LINGER, 1000)
+        for sock, ep in ((self._pull, t_ep), (self._pub, w_ep)):
+            try:
+                sock.bind(ep)
+            except zmq.ZMQError as exc:
+                self._close()
+                raise RuntimeError(f"cannot bind {ep}: {exc}") from None
+        self.log = MetricsLog(self.out, tensorboard=t.tensorboard)
+
+    # ------------------------------------------------------------------ publishing
+    def weights(self) -> PolicyWeights:
+        """The current weights as the robot receives them."""
+        return PolicyWeights(
+            version=self.version + 1,
+            model=self.cfg.train.model,
+            actor=self.agent.policy_state_dict(),
+            ood=None if self.detector is None else self.detector.state_dict(),
+            transitions=self.transitions,
+            updates=self.updates,
+            pause_every=self.config.pause_every,
+            config=to_dict(self.cfg),
+        )
+
+    def publish(self) -> None:
+        """Publish the current weights (a new version)."""
+        t0 = time.perf_counter()
+        frames = encode_weights(self.weights())
+        self.version += 1
+        self._pub.send_multipart(frames, copy=False)
+        self._published, self._published_at = frames, time.monotonic()
+        self._updates_at_publish = self.updates
+        self.weights_bytes = sum(len(f) for f in frames)
+        self._timing["publish"] += time.perf_counter() - t0
+        self._timing["publishes"] += 1
+
+    def _republish(self) -> None:
+        if self._published is None:
+            self.publish()
+        elif time.monotonic() - self._published_at >= self.config.republish_min_s:
+            self._pub.send_multipart(self._published, copy=False)
+            self._published_at = time.monotonic()
+
+    # ------------------------------------------------------------------ learning
+    def add(self, tr: Transition) -> None:
+        """Learn from one transition: store it, update, refit, log, checkpoint, publish."""
+        t = self.cfg.train
+        self.buffer.add(
+            tr.obs,
+            tr.action,
+            tr.reward,
+            tr.next_obs,
+            tr.terminated,
+            executed_action=tr.executed_action,
+            cell=tr.cell,
+        )
+        self.rolling.outcomes.append(tr.outcome)
+        self.rolling.rewards.append(tr.reward)
+        for k in REWARD_TERMS:
+            self.rolling.terms[k].append(tr.info.get(f"reward/{k}", 0.0))
+        if "ood/in_distribution" in tr.info:
+            self.rolling.in_dist.append(tr.info["ood/in_distribution"])
+            self.rolling.overridden.append(tr.info.get("ood/overridden", 0.0))
+        done = self.transitions + 1
+        tu = time.perf_counter()
+        n = learn(self.agent, self.buffer, self.rng, t, done, self._sums)
+        self._timing["update"] += time.perf_counter() - tu
+        self.updates += n
+        self._count += n
+        self.transitions = done
+        due = self.updates - self._updates_at_publish >= self.config.publish_every
+        # The trainer refits before acting at data step `done`: same buffer, same weights.
+        if self.detector is not None and done % self.cfg.ood.refit_every == 0:
+            refit_ood(self.detector, self.agent, self.buffer)
+            due = True
+        pause = self.config.pause_every
+        if pause > 0 and done % pause == 0:
+            due = True
+        if done % t.log_every == 0 or done == t.steps:
+            self._log(done)
+            self._logged = done
+        if done % t.checkpoint_every == 0 and done < t.steps:
+            self.save(done)
+        if due:
+            self.publish()
+
+    def _log(self, done: int) -> None:
+        t = self.cfg.train
+        m = self.rolling.metrics()
+        for k, v in self._sums.items():
+            m[k] = v / max(self._count, 1)
+        m["stream/transitions"] = float(self.transitions)
+        m["stream/updates"] = float(self.updates)
+        m["stream/weights_version"] = float(self.version)
+        m["stream/weights_bytes"] = float(self.weights_bytes)
+        m["stream/rejected"] = float(self.rejected)
+        m["stream/buffer_size"] = float(len(self.buffer))
+        m["time/update_ms"] = 1000 * self._timing["update"] / t.log_every
+        pubs = self._timing["publishes"]
+        if pubs:
+            m["time/publish_ms"] = 1000 * self._timing["publish"] / pubs
+        self._timing = {"update": 0.0, "publish": 0.0, "publishes": 0.0}
+        self._sums, self._count = {}, 0
+        self.log.write(done, m)
+
+    def save(self, step: int) -> None:
+        """Write ``checkpoint.pt`` (learner state) and the policy snapshot of ``step``."""
+        state = {
+            "kind": "learner-state",
+            "step": step,
+            "updates": self.updates,
+            "agent": self.agent.state_dict(),
+            "buffer": self.buffer.state_dict(),
+            "detector": self.detector.state_dict() if self.detector is not None else {},
+            "rng": self.rng.bit_generator.state,
+            "torch_rng": torch.get_rng_state(),
+        }
+        save_checkpoint(self.out / "checkpoint.pt", state)
+        save_checkpoint(
+            self.out / f"policy_step{step:06d}.pt",
+            policy_payload(self.cfg, self.agent, self.detector, step),
+        )
+
+    # ------------------------------------------------------------------ the loop
+    def serve(self, stop: threading.Event | None = None) -> Path:
+        """Receive and learn until done; returns the path of ``final.pt``."""
+        t = self.cfg.train
+        bar = None
+        if self.progress:
+            from tqdm import tqdm
+
+            bar = tqdm(total=t.steps, desc=f"learner {t.model}", unit="tr", dynamic_ncols=True)
+        try:
+            self.publish()
+            while self.transitions < t.steps and not (stop is not None and stop.is_set()):
+                if not self._pull.poll(100, zmq.POLLIN):
+                    continue
+                frames = self._pull.recv_multipart()
+                try:
+                    kind, _, tr = decode_robot_message(frames, self.expected)
+                except StreamError as exc:
+                    self.rejected += 1
+                    if self.last_rejection is None:
+                        print(f"drmpc learner: dropped a message: {exc}", file=sys.stderr)
+                    self.last_rejection = str(exc)
+                    continue
+                if tr is not None:
+                    self.add(tr)
+                    if bar is not None:
+                        bar.update(1)
+                elif kind == "sync":
+                    self._republish()
+                elif kind == "bye":
+                    break
+        finally:
+            if bar is not None:
+                bar.close()
+            final = self._finish()
+        return final
+
+    def _finish(self) -> Path:
+        step = self.transitions
+        if self._logged != step:
+            self._log(step)
+        final = self.out / "final.pt"
+        save_checkpoint(final, policy_payload(self.cfg, self.agent, self.detector, step))
+        self.publish()
+        self.log.close()
+        self._close()
+        return final
+
+    def _close(self) -> None:
+        self._pull.close(linger=0)
+        self._pub.close()
+        self._ctx.term()
+
+
+# ------------------------------------------------------------------------ the simulated robot
+
+
+@dataclass(frozen=True)
+class ActorSummary:
+    """What a :class:`SimActor` run did.
+
+    Attributes:
+        transitions: transitions sent.
+        swaps: weight updates swapped in.
+        weights_version: version of the weights acting at the end.
+        pause_s: seconds spent waiting for the learner at pauses.
+        bytes_sent: bytes of transition messages sent.
+        rejected_weights: weight messages dropped as malformed.
+    """
+
+    transitions: int
+    swaps: int
+    weights_version: int
+    pause_s: float
+    bytes_sent: int
+    rejected_weights: int
+
+
+class SimActor:
+    """The robot side in the simulator: acts, streams transitions, swaps in weights.
+
+    The agent, the environment config and the pause schedule come from the learner's first
+    publication, so the robot runs exactly the learner's network.
+
+    Args:
+        learner: the learner's endpoint (``tcp://HOST:5555``).
+        scenario: scenario to run; ``None``: the learner's ``train.scenario``.
+        seed: seeds the simulator and the action sampling.
+        stream: transport settings.
+        device: torch device of the acting network.
+    """
+
+    def __init__(
+        self,
+        learner: str,
+        scenario: str | None = None,
+        seed: int = 0,
+        stream: StreamConfig | None = None,
+        device: str = "cpu",
+    ):
+        self.learner = learner
+        self.scenario = scenario
+        self.seed = seed
+        self.stream = stream or StreamConfig()
+        self.device = torch.device(device)
+        self.agent: Agent | None = None
+        """The acting agent (built by :meth:`run` from the learner's first weights)."""
+        self.initial_actor: dict[str, torch.Tensor] | None = None
+        """The actor's weights as first received (to compare against)."""
+
+    def run(self, steps: int) -> ActorSummary:
+        """Act for ``steps`` stored transitions, then say goodbye to the learner.
+
+        Raises:
+            RuntimeError: the learner is unreachable or stops answering.
+            ValueError: the learner's config or weights are unusable.
+        """
+        if steps < 1:
+            raise ValueError(f"steps must be at least 1, got {steps}")
+        link = RobotLink(self.learner, self.stream)
+        swaps, version, ok = 0, -1, False
+        try:
+            w = link.connect()
+            cfg = from_dict(ExperimentConfig, w.config)
+            env = PathCrowdEnv(self.scenario or cfg.train.scenario, cfg.env)
+            torch.manual_seed(self.seed)
+            agent = make_agent(w.model, cfg.agent, cfg.env, env, self.device)
+            detector = KNNOODDetector(cfg.ood) if w.model == "dr-mpc-ood" else None
+            heuristic = make_heuristic(cfg.env, env.spec_scenario.corridor_width)
+            self.agent = agent
+            version = self._swap(agent, detector, w)
+            self.initial_actor = agent.policy_state_dict()
+            obs, _ = env.reset(seed=self.seed)
+            for step in range(steps):
+                new = link.poll()
+                if new is not None and new.version > version:
+                    version, swaps = self._swap(agent, detector, new), swaps + 1
+                action, decision, in_dist, overridden = choose_action(
+                    agent,
+                    obs,
+                    step,
+                    cfg.train.steps,
+                    detector,
+                    heuristic if detector is not None else None,
+                )
+                next_obs, reward, terminated, truncated, info = env.step(action)
+                executed = info["executed_action"]
+                extra = {f"reward/{k}": float(info[f"reward/{k}"]) for k in REWARD_TERMS}
+                if in_dist is not None:
+                    extra["ood/in_distribution"] = float(in_dist)
+                    extra["ood/overridden"] = float(overridden)
+                tr = Transition(
+                    obs=obs,
+                    action=stored_action(agent, action, decision, executed),
+                    reward=float(reward),
+                    next_obs=next_obs,
+                    terminated=bool(terminated),
+                    executed_action=np.asarray(executed, dtype=np.float64),
+                    cell=int(decision.cell),
+                    outcome=info["outcome"],
+                    info=extra,
+                )
+                new = link.send(tr)
+                if new is not None and new.version > version:
+                    version, swaps = self._swap(agent, detector, new), swaps + 1
+                if terminated or truncated:
+                    obs, _ = env.reset(options={"soft": True})
+                else:
+                    obs = next_obs
+            ok = True
+        finally:
+            # After a failure the learner may be gone: do not wait to say goodbye.
+            link.close(bye=ok)
+        return ActorSummary(
+            transitions=link.sender.sent,
+            swaps=swaps,
+            weights_version=version,
+            pause_s=link.pause_s,
+            bytes_sent=link.sender.bytes_sent,
+            rejected_weights=link.weights.rejected,
+        )
+
+    @staticmethod
+    def _swap(agent: Agent, detector: KNNOODDetector | None, w: PolicyWeights) -> int:
+        if w.model != agent.kind:
+            raise ValueError(f"the learner now trains {w.model}, this actor runs {agent.kind}")
+        apply_policy_weights(agent, detector, w.actor, w.ood, f"weights version {w.version}")
+        return w.version

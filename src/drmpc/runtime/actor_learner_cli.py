@@ -1,0 +1,139 @@
+"""``drmpc learner`` and ``drmpc actor``: actor-learner training over ZeroMQ.
+
+Start the learner on the training computer, then the robot side (here the simulator)::
+
+    drmpc learner --model dr-mpc-ood --bind tcp://*:5555 --out runs/remote --pause-every
+    drmpc actor --learner tcp://learner-host:5555 --steps 37500
+
+Problems raise ``ValueError``/``RuntimeError`` with the problem named; ``drmpc``'s main
+prints them as one line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+
+def _cmd_learner(args: argparse.Namespace) -> int:
+    from drmpc.config_io import apply_overrides, overrides_from_args
+    from drmpc.rl.remote import LearnerConfig, LearnerService
+    from drmpc.rl.trainer import ExperimentConfig, TrainConfig
+
+    if args.steps < 1:
+        raise ValueError(f"--steps must be at least 1, got {args.steps}")
+    if (Path(args.out) / "final.pt").exists():
+        raise ValueError(f"{args.out} already holds a finished run; use another --out")
+    cfg = ExperimentConfig(train=TrainConfig(model=args.model, steps=args.steps, seed=args.seed))
+    cfg = apply_overrides(cfg, overrides_from_args(args))
+    lc = LearnerConfig(
+        bind=args.bind, pause_every=args.pause_every, publish_every=args.publish_every
+    )
+    service = LearnerService(cfg, args.out, lc, progress=not args.quiet)
+    print(
+        f"learner {args.model}: transitions on {args.bind}, pause every "
+        f"{args.pause_every or 'never'}; writing {args.out}",
+        file=sys.stderr,
+        flush=True,
+    )
+    t0 = time.perf_counter()
+    final = service.serve()
+    print(
+        f"wrote {final}: {service.transitions} transitions, {service.updates} updates, "
+        f"{service.version + 1} publications in {time.perf_counter() - t0:.0f} s",
+        file=sys.stderr,
+    )
+    print(str(final))
+    return 0
+
+
+def _cmd_actor(args: argparse.Namespace) -> int:
+    from dataclasses import asdict
+
+    from drmpc.rl.remote import SimActor
+    from drmpc.runtime.streaming import StreamConfig
+
+    actor = SimActor(
+        args.learner,
+        scenario=args.scenario,
+        seed=args.seed,
+        stream=StreamConfig(weights_timeout_s=args.timeout),
+    )
+    t0 = time.perf_counter()
+    summary = actor.run(args.steps)
+    out: dict[str, Any] = {**asdict(summary), "seconds": round(time.perf_counter() - t0, 3)}
+    print(json.dumps(out))
+    return 0
+
+
+def add_subcommands(sub: Any, with_config_options: bool = True) -> None:
+    """Add ``learner`` and ``actor`` to ``drmpc``'s subparsers.
+
+    Args:
+        sub: the object ``ArgumentParser.add_subparsers`` returned.
+        with_config_options: give ``learner`` an option for every experiment-config field
+            (imports torch; ``drmpc`` passes ``True`` only when running ``learner``).
+    """
+    ln = sub.add_parser(
+        "learner",
+        help="learn from transitions streamed by a robot (drmpc actor) and publish weights",
+        description="The learner of actor-learner training (paper Section VII): bind, "
+        "receive transitions, run two updates per transition, publish weights and write "
+        "metrics and checkpoints to --out. Every config field is an option.",
+    )
+    ln.add_argument("--model", choices=("dr-mpc", "dr-mpc-ood"), default="dr-mpc")
+    ln.add_argument(
+        "--bind",
+        default="tcp://*:5555",
+        help="endpoint for transitions; weights go out on the next port (default tcp://*:5555)",
+    )
+    ln.add_argument("--out", required=True, help="run folder")
+    ln.add_argument(
+        "--steps", type=int, default=37_500, help="transitions to learn from (paper: 37,500)"
+    )
+    ln.add_argument("--seed", type=int, default=0, help="seed of the networks and sampling")
+    ln.add_argument(
+        "--pause-every",
+        type=int,
+        nargs="?",
+        const=500,
+        default=0,
+        metavar="N",
+        help="pause the robot every N transitions until their updates are done and the new "
+        "weights are out (alone: the paper's 500; default 0, never)",
+    )
+    ln.add_argument(
+        "--publish-every", type=int, default=100, help="updates between weight publications"
+    )
+    ln.add_argument("--quiet", action="store_true", help="no progress bar")
+    if with_config_options:
+        from drmpc.config_io import add_config_arguments
+        from drmpc.rl.trainer import ExperimentConfig
+
+        add_config_arguments(ln, ExperimentConfig)
+    ln.set_defaults(func=_cmd_learner)
+
+    ac = sub.add_parser(
+        "actor",
+        help="the robot side in the simulator: act, stream transitions to a learner",
+        description="Run the simulator as the robot of actor-learner training: act with the "
+        "learner's newest weights (exploring, with the OOD + CVMM pipeline for dr-mpc-ood) "
+        "and stream every stored transition. Prints a JSON summary.",
+    )
+    ac.add_argument("--learner", required=True, help="the learner's endpoint, tcp://HOST:5555")
+    ac.add_argument("--steps", type=int, required=True, help="transitions to collect")
+    ac.add_argument(
+        "--scenario", default=None, help="scenario to run (default: the learner's, paper)"
+    )
+    ac.add_argument("--seed", type=int, default=0, help="seed of the simulator and sampling")
+    ac.add_argument(
+        "--timeout",
+        type=float,
+        default=60.0,
+        help="seconds to wait for the learner's weights before giving up (default 60)",
+    )
+    ac.set_defaults(func=_cmd_actor)

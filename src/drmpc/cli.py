@@ -59,6 +59,7 @@ def _run_policy(
     seed: int,
     render: str | None,
     env_config: Any = None,
+    log: str | None = None,
 ) -> dict[str, Any]:
     from drmpc.eval.runner import EpisodeRecord, run_episodes, summarise_by_scenario
     from drmpc.policies import make_policy
@@ -68,8 +69,47 @@ def _run_policy(
         raise CLIError(f"--episodes must be at least 1, got {episodes}")
     if render is not None and not render.lower().endswith((".gif", ".mp4")):
         raise CLIError(f"--render must name a .gif or .mp4 file, got {render!r}")
+    if log is not None and not log.lower().endswith(".mcap"):
+        raise CLIError(f"--log must name a .mcap file, got {log!r}")
     frames: list[np.ndarray] = []
     records: list[EpisodeRecord] = []
+    writer = None
+    if log is not None:
+        from drmpc.config_io import to_dict
+        from drmpc.runtime.experience_log import ExperienceLogWriter
+        from drmpc.sim.env import EnvConfig
+
+        cfg = env_config or EnvConfig()
+        writer = ExperienceLogWriter(
+            log,
+            metadata={
+                "policy": policy_name,
+                "scenarios": json.dumps(list(scenarios)),
+                "obs": json.dumps(to_dict(cfg.obs)),
+                "robot": json.dumps(to_dict(cfg.robot)),
+                "source": "drmpc simulate",
+            },
+        )
+    clock = [0.0]
+
+    def record_step(
+        obs: Any, reward: float, next_obs: Any, terminated: bool, truncated: bool, info: Any
+    ) -> None:
+        assert writer is not None
+        clock[0] += env.config.robot.dt
+        terms = {k.removeprefix("reward/"): v for k, v in info.items() if k.startswith("reward/")}
+        writer.log_transition(
+            clock[0],
+            obs,
+            info["executed_action"],
+            reward,
+            next_obs,
+            terminated,
+            truncated,
+            int(getattr(policy, "last_decision", {}).get("cell", -1)),
+            terms,
+        )
+
     per = [
         episodes // len(scenarios) + (i < episodes % len(scenarios)) for i in range(len(scenarios))
     ]
@@ -91,7 +131,20 @@ def _run_policy(
             )
 
         on_frame: Callable[[np.ndarray], None] | None = frames.append if render else None
-        records.extend(run_episodes(env, policy, n, seed, on_frame=on_frame, progress=progress))
+        records.extend(
+            run_episodes(
+                env,
+                policy,
+                n,
+                seed,
+                on_frame=on_frame,
+                progress=progress,
+                on_step=record_step if writer is not None else None,
+            )
+        )
+    if writer is not None:
+        writer.close()
+        _eprint(f"wrote {log}")
     if render:
         from drmpc.sim.render import save_video
 
@@ -102,7 +155,13 @@ def _run_policy(
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
     summary = _run_policy(
-        [args.scenario], args.policy, args.episodes, args.seed, args.render, _env_config(args)
+        [args.scenario],
+        args.policy,
+        args.episodes,
+        args.seed,
+        args.render,
+        _env_config(args),
+        args.log,
     )
     print(json.dumps(summary) if args.json else _format_summary(summary))
     return 0
@@ -144,6 +203,10 @@ def _cmd_train(args: argparse.Namespace) -> int:
     from drmpc.config_io import apply_overrides, overrides_from_args
     from drmpc.rl.trainer import ExperimentConfig, TrainConfig, Trainer
 
+    if args.from_log or (args.resume and _is_offline_run(args.resume)):
+        return _train_offline(args)
+    if args.updates is not None:
+        raise CLIError("--updates is for offline training; use it with --from-log")
     if args.resume:
         trainer = Trainer(ExperimentConfig(), args.resume, resume=True, progress=not args.quiet)
     else:
@@ -156,6 +219,45 @@ def _cmd_train(args: argparse.Namespace) -> int:
             raise CLIError(f"{out} already holds a run; use --resume {out} or another --out")
         trainer = Trainer(cfg, out, progress=not args.quiet)
     t0 = time.perf_counter()
+    final = trainer.run()
+    _eprint(f"wrote {final} in {time.perf_counter() - t0:.0f} s")
+    print(str(final))
+    return 0
+
+
+def _is_offline_run(folder: str) -> bool:
+    cfg = Path(folder) / "config.json"
+    try:
+        return cfg.is_file() and "offline" in json.loads(cfg.read_text())
+    except json.JSONDecodeError as exc:
+        raise CLIError(f"{cfg} is not valid JSON ({exc})") from exc
+
+
+def _train_offline(args: argparse.Namespace) -> int:
+    from drmpc.config_io import apply_overrides, overrides_from_args
+    from drmpc.rl.offline import OfflineTrainer
+    from drmpc.rl.trainer import ExperimentConfig, TrainConfig
+
+    t0 = time.perf_counter()
+    if args.resume:
+        if args.from_log:
+            raise CLIError("--resume continues with the run's own logs; drop --from-log")
+        trainer = OfflineTrainer(
+            ExperimentConfig(), [], args.resume, resume=True, progress=not args.quiet
+        )
+    else:
+        cfg = ExperimentConfig(train=TrainConfig(model=args.model, seed=args.seed))
+        cfg = apply_overrides(cfg, overrides_from_args(args))
+        out = args.out or f"runs/{args.model}-offline-seed{args.seed}"
+        if (Path(out) / "checkpoint.pt").exists():
+            raise CLIError(f"{out} already holds a run; use --resume {out} or another --out")
+        trainer = OfflineTrainer(
+            cfg, args.from_log, out, updates=args.updates, progress=not args.quiet
+        )
+    _eprint(
+        f"{len(trainer.buffer)} logged transitions, {trainer.updates} updates "
+        f"({trainer.done} done) into {trainer.out}"
+    )
     final = trainer.run()
     _eprint(f"wrote {final} in {time.perf_counter() - t0:.0f} s")
     print(str(final))
@@ -246,6 +348,12 @@ def build_parser(with_train_options: bool = True) -> argparse.ArgumentParser:
     sim.add_argument("--seed", type=int, default=0, help="base seed of the episodes")
     sim.add_argument("--render", default=None, help="write the episodes to a .gif or .mp4")
     sim.add_argument("--json", action="store_true", help="print one JSON object")
+    sim.add_argument(
+        "--log",
+        default=None,
+        metavar="FILE.mcap",
+        help="record every step's transition (s, a, r, s') in an MCAP experience log",
+    )
     sim.set_defaults(func=_cmd_simulate)
     from drmpc.config_io import add_config_arguments
     from drmpc.sim.env import EnvConfig
@@ -282,6 +390,19 @@ def build_parser(with_train_options: bool = True) -> argparse.ArgumentParser:
     tr.add_argument("--out", default=None, help="run folder (default runs/<model>-seed<seed>)")
     tr.add_argument("--resume", default=None, metavar="DIR", help="continue the run in DIR")
     tr.add_argument("--quiet", action="store_true", help="no progress bar")
+    tr.add_argument(
+        "--from-log",
+        nargs="+",
+        default=None,
+        metavar="FILE.mcap",
+        help="train offline on the transitions of these experience logs (no simulator)",
+    )
+    tr.add_argument(
+        "--updates",
+        type=int,
+        default=None,
+        help="with --from-log: gradient updates (default train.updates_per_step per transition)",
+    )
     if with_train_options:
         from drmpc.config_io import add_config_arguments
         from drmpc.rl.trainer import ExperimentConfig

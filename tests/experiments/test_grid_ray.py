@@ -1,6 +1,7 @@
 """The grid on Ray: one local Ray instance (one CPU) for the module, tiny runs as in test_grid."""
 
 import json
+import time
 
 import pytest
 import ray
@@ -34,16 +35,22 @@ def _learning(path):
     ]
 
 
-def test_bad_address_is_a_one_line_error_naming_it(tmp_path, capsys):
-    # First in the module: the fixture's instance must not be connected yet.
+@pytest.mark.parametrize(
+    "address", ["no-such-host.invalid:6379", "ray://no-such-host.invalid:10001", "auto"]
+)
+def test_bad_address_is_a_one_line_error_naming_it(tmp_path, capsys, address):
+    # First in the module: the fixture's instance must not be connected yet, and "auto"
+    # must find no cluster (none runs on a test machine).
     assert not ray.is_initialized()
     out = tmp_path / "g"
     argv = ["experiment", "table1", "--models", "drl", "--seed-list", "0", "--out", str(out),
-            "--ray", "no-such-host.invalid:6379"]  # fmt: skip
+            "--ray", address]  # fmt: skip
+    t0 = time.perf_counter()
     assert main(argv) == 2
+    assert time.perf_counter() - t0 < 10  # not Ray's minutes of retries
     err = capsys.readouterr().err.strip()
     assert "\n" not in err
-    assert err.startswith("drmpc: error: --ray no-such-host.invalid:6379: cannot connect to Ray")
+    assert err.startswith(f"drmpc: error: --ray {address}: cannot connect to Ray: ")
     assert not out.exists()
     assert not ray.is_initialized()
 

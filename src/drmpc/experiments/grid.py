@@ -668,11 +668,33 @@ def _connect_ray(ray: Any, address: str) -> bool:
     # The dashboard of a throw-away local instance only costs start-up time; a cluster's
     # settings are its own (Ray Client forwards unknown options to the server).
     extra = {"include_dashboard": False} if address == "local" else {}
+    _check_reachable(address)
     try:
         ray.init(address=address, **extra)
     except Exception as exc:
         raise RuntimeError(f"--ray {address}: cannot connect to Ray: {_one_line(exc)}") from exc
     return True
+
+
+def _check_reachable(address: str, timeout: float = 5.0) -> None:
+    """Fail fast on a ``host:port`` (or ``ray://host:port``) that nothing answers at.
+
+    ``ray.init`` retries an unreachable cluster for many minutes before it gives up; a
+    mistyped address should be a one-line error at once. ``auto``, ``local`` and anything
+    that is not ``host:port`` are left to Ray, which rejects them quickly itself.
+    """
+    import socket
+
+    host, sep, port = address.removeprefix("ray://").rpartition(":")
+    if not sep or not host or not port.isdigit():
+        return
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=timeout).close()
+    except OSError as exc:
+        reason = exc.strerror or type(exc).__name__
+        raise RuntimeError(
+            f"--ray {address}: cannot connect to Ray: nothing answers at {host}:{port} ({reason})"
+        ) from exc
 
 
 def _run_ray(ray: Any, jobs: list[_Job], cpus: int, record: Callable[[RunResult], None]) -> None:

@@ -313,3 +313,13 @@ def test_parts_of_a_grid_add_up_and_the_table_says_how_many_seeds_each_row_has(
     assert "| DR-MPC | " in out and " | 2 |" in out and "| DRL |" in out and " | 1/2 |" in out
     assert "fewer seeds than the grid's (done/planned): DRL (1/2), Residual DRL (1/2), " in out
     assert "over 5 complete runs" in out
+
+
+def test_a_grid_json_of_another_evaluation_is_replaced_and_said_so(tmp_path, capsys):
+    old = {"name": "table1", "runs": [{"run_id": "drl-seed0", "name": "drl", "seed": 0}],
+           "baselines": [], "evaluation": {"scenario": "paper", "episodes": 5, "seed": 0},
+           "base_overrides": {}}  # fmt: skip
+    (tmp_path / "grid.json").write_text(json.dumps(old))
+    run_grid([], tmp_path, workers=0, name="table1", eval_episodes=2)
+    assert "listed a grid of another name, evaluation or base overrides" in capsys.readouterr().err
+    assert json.loads((tmp_path / "grid.json").read_text())["runs"] == []

@@ -593,6 +593,14 @@ def run_grid(
 
     # Connected before anything is written, so that a bad address leaves no grid folder.
     started_ray = bool(jobs) and ray_address is not None and _connect_ray(ray, ray_address)
+    old = _read_json(root / GRID_FILE) or {}
+    if (old.get("runs") or old.get("baselines")) and not _same_grid(
+        old, name, eval_meta, base_overrides
+    ):
+        say(
+            f"{name}: {root / GRID_FILE} listed a grid of another name, evaluation or base "
+            "overrides; its runs are not in this grid's tables"
+        )
     backend = f"ray {ray_address}" if ray_address is not None else f"{workers} local workers"
     write = functools.partial(
         _write_grid_json, root, name, specs, baselines, eval_meta, base_overrides, backend
@@ -798,6 +806,20 @@ def _write_bytes_atomic(path: Path, data: bytes) -> None:
         raise
 
 
+def _same_grid(
+    old: Mapping[str, Any],
+    name: str,
+    eval_meta: Mapping[str, Any],
+    base_overrides: Mapping[str, Any] | None,
+) -> bool:
+    """Whether a ``grid.json`` is of the same grid (so its runs are comparable with ours)."""
+    return (
+        old.get("name") == name
+        and old.get("evaluation") == dict(eval_meta)
+        and old.get("base_overrides") == json.loads(json.dumps(dict(base_overrides or {})))
+    )
+
+
 def _write_grid_json(
     root: Path,
     name: str,
@@ -840,12 +862,7 @@ def _write_grid_json(
     ]
     bases = [{"name": b, "path": f"baselines/{b}", **status(b)} for b in baselines]
     old = _read_json(root / GRID_FILE) or {}
-    same = (
-        old.get("name") == name
-        and old.get("evaluation") == dict(eval_meta)
-        and old.get("base_overrides") == json.loads(json.dumps(dict(base_overrides or {})))
-    )
-    if same:
+    if _same_grid(old, name, eval_meta, base_overrides):
         ids = {r["run_id"] for r in runs}
         runs = [r for r in old.get("runs", []) if r.get("run_id") not in ids] + runs
         names = set(baselines)

@@ -466,13 +466,16 @@ def build_parser(with_train_options: bool = True) -> argparse.ArgumentParser:
     pl.add_argument("runs", nargs="+", help="run folders written by drmpc train")
     pl.add_argument("--out", default="training_curves.png", help="PNG file to write")
     pl.set_defaults(func=_cmd_plot)
+    from drmpc.actor_learner_cli import add_subcommands
+
+    add_subcommands(sub, with_config_options=with_train_options)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``drmpc`` console script."""
     argv = list(sys.argv[1:] if argv is None else argv)
-    parser = build_parser(with_train_options=bool(argv) and argv[0] == "train")
+    parser = build_parser(with_train_options=bool(argv) and argv[0] in ("train", "learner"))
     args = parser.parse_args(argv)
     try:
         return int(args.func(args))

@@ -64,7 +64,9 @@ def test_simulate_log_holds_the_episode_transitions(mpc_log):
 
 
 def test_offline_training_changes_the_policy_and_loads_for_simulation(mpc_log, tmp_path):
-    tr = OfflineTrainer(small("dr-mpc-ood"), [mpc_log], tmp_path / "run", updates=12, progress=False)
+    tr = OfflineTrainer(
+        small("dr-mpc-ood"), [mpc_log], tmp_path / "run", updates=12, progress=False
+    )
     assert len(tr.buffer) == len(load_transitions(mpc_log))
     init = {k: v.clone() for k, v in tr.agent.actor.state_dict().items()}
     final = tr.run()
@@ -79,7 +81,9 @@ def test_offline_training_changes_the_policy_and_loads_for_simulation(mpc_log, t
     assert cfg["offline"]["updates"] == 12
     assert cfg["offline"]["logs"][0]["path"] == str(mpc_log)
     # The result is an ordinary policy checkpoint.
-    assert main(["simulate", "--scenario", SCENARIO, "--policy", str(final), "--episodes", "1"]) == 0
+    assert (
+        main(["simulate", "--scenario", SCENARIO, "--policy", str(final), "--episodes", "1"]) == 0
+    )
 
 
 def test_default_update_budget_is_two_per_transition(mpc_log, tmp_path):

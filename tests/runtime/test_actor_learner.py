@@ -198,12 +198,7 @@ def test_learner_and_actor_in_separate_processes(tmp_path):
         "--train.log_every 20 --train.checkpoint_every 40 --train.window 20 "
         "--train.tensorboard false --train.threads 1 --ood.refit_every 20"
     ).split()
-    code = (
-        "import argparse, sys\n"
-        "from drmpc.runtime.actor_learner_cli import add_subcommands\n"
-        "p = argparse.ArgumentParser(); add_subcommands(p.add_subparsers())\n"
-        "a = p.parse_args(sys.argv[1:]); sys.exit(a.func(a))\n"
-    )
+    code = "import sys; from drmpc.cli import main; sys.exit(main(sys.argv[1:]))"
     env = dict(os.environ, OMP_NUM_THREADS="1")
     learner = subprocess.Popen(
         [sys.executable, "-c", code, *learner_args],

@@ -26,17 +26,38 @@ def _cmd_learner(args: argparse.Namespace) -> int:
 
     if args.steps < 1:
         raise ValueError(f"--steps must be at least 1, got {args.steps}")
-    if (Path(args.out) / "final.pt").exists():
-        raise ValueError(f"{args.out} already holds a finished run; use another --out")
-    cfg = ExperimentConfig(train=TrainConfig(model=args.model, steps=args.steps, seed=args.seed))
-    cfg = apply_overrides(cfg, overrides_from_args(args))
-    lc = LearnerConfig(
-        bind=args.bind, pause_every=args.pause_every, publish_every=args.publish_every
-    )
-    service = LearnerService(cfg, args.out, lc, progress=not args.quiet)
+    out = args.resume or args.out
+    if out is None:
+        raise ValueError("give the run folder with --out (or --resume DIR)")
+    if (Path(out) / "final.pt").exists():
+        raise ValueError(f"{out} already holds a finished run; use another --out")
+    bind = args.bind or "tcp://*:5555"
+    if args.resume:
+        if args.out is not None:
+            raise ValueError("--resume continues in its own folder; drop --out")
+        service = LearnerService(ExperimentConfig(), out, progress=not args.quiet, resume=True)
+        if args.bind is not None and args.bind != service.config.bind:
+            raise ValueError(
+                f"{out} was bound to {service.config.bind}; resume it there (drop --bind)"
+            )
+        bind = service.config.bind
+        print(
+            f"learner: resumed {out} at transition {service.transitions}",
+            file=sys.stderr,
+            flush=True,
+        )
+    else:
+        cfg = ExperimentConfig(
+            train=TrainConfig(model=args.model, steps=args.steps, seed=args.seed)
+        )
+        cfg = apply_overrides(cfg, overrides_from_args(args))
+        lc = LearnerConfig(
+            bind=bind, pause_every=args.pause_every, publish_every=args.publish_every
+        )
+        service = LearnerService(cfg, out, lc, progress=not args.quiet)
     print(
-        f"learner {args.model}: transitions on {args.bind}, pause every "
-        f"{args.pause_every or 'never'}; writing {args.out}",
+        f"learner {service.cfg.train.model}: transitions on {bind}, pause every "
+        f"{service.config.pause_every or 'never'}; writing {out}",
         file=sys.stderr,
         flush=True,
     )
@@ -88,10 +109,16 @@ def add_subcommands(sub: Any, with_config_options: bool = True) -> None:
     ln.add_argument("--model", choices=("dr-mpc", "dr-mpc-ood"), default="dr-mpc")
     ln.add_argument(
         "--bind",
-        default="tcp://*:5555",
+        default=None,
         help="endpoint for transitions; weights go out on the next port (default tcp://*:5555)",
     )
-    ln.add_argument("--out", required=True, help="run folder")
+    ln.add_argument("--out", default=None, help="run folder")
+    ln.add_argument(
+        "--resume",
+        default=None,
+        metavar="DIR",
+        help="continue the learner run in DIR from its last checkpoint (the robot reconnects)",
+    )
     ln.add_argument(
         "--steps", type=int, default=37_500, help="transitions to learn from (paper: 37,500)"
     )

@@ -277,3 +277,62 @@ def test_controller_swaps_weights(tmp_path):
         b.load_weights(dataclasses.replace(w, model="dr-mpc-ood"))
     with pytest.raises(ValueError, match="no network to update"):
         Controller("mpc", line).load_weights(w)
+
+
+def _tiny_learner_cfg():
+    from drmpc.config_io import apply_overrides
+
+    cfg = ExperimentConfig(train=TrainConfig(model="dr-mpc-ood", steps=20, seed=3))
+    return apply_overrides(
+        cfg,
+        {
+            "train.batch_size": 8,
+            "train.warmup_steps": 5,
+            "train.log_every": 5,
+            "train.checkpoint_every": 10,
+            "train.window": 10,
+            "train.tensorboard": False,
+            "train.threads": 1,
+            "ood.refit_every": 10,
+        },
+    )
+
+
+def test_learner_resume_equals_uninterrupted(tmp_path):
+    from drmpc.rl.remote import LearnerConfig, LearnerService
+
+    cfg = _tiny_learner_cfg()
+    feed = [transition(seed=k) for k in range(20)]
+
+    full = LearnerService(cfg, tmp_path / "full", LearnerConfig(bind=f"ipc://{tmp_path}/a"))
+    for tr in feed:
+        full.add(tr)
+    full._finish()
+
+    part = LearnerService(cfg, tmp_path / "part", LearnerConfig(bind=f"ipc://{tmp_path}/b"))
+    for tr in feed[:14]:  # a checkpoint at 10, then the learner dies at 14
+        part.add(tr)
+    part._close()
+    resumed = LearnerService(ExperimentConfig(), tmp_path / "part", resume=True)
+    # Updates start once the buffer holds a batch of 8: transitions 8, 9 and 10, two each.
+    assert resumed.transitions == 10 and resumed.updates == 2 * 3
+    assert resumed.config.bind == f"ipc://{tmp_path}/b"
+    for tr in feed[10:]:
+        resumed.add(tr)
+    resumed._finish()
+
+    a = load_policy_checkpoint(tmp_path / "full/final.pt")
+    b = load_policy_checkpoint(tmp_path / "part/final.pt")
+    sa, sb = a.agent.actor.state_dict(), b.agent.actor.state_dict()
+    assert all(torch.equal(sa[k], sb[k]) for k in sa)
+    strip = lambda ms: [{k: v for k, v in m.items() if not k.startswith("time/")} for m in ms]  # noqa: E731
+    assert strip(read_metrics(tmp_path / "full/metrics.jsonl")) == strip(
+        read_metrics(tmp_path / "part/metrics.jsonl")
+    )
+
+
+def test_learner_resume_needs_a_checkpoint(tmp_path):
+    from drmpc.rl.remote import LearnerService
+
+    with pytest.raises(FileNotFoundError, match="cannot resume"):
+        LearnerService(ExperimentConfig(), tmp_path / "nothing", resume=True)

@@ -29,12 +29,14 @@ each ``sync`` request.
 
 from __future__ import annotations
 
+import json
 import math
 import sys
 import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -44,7 +46,7 @@ from drmpc.config_io import from_dict, to_dict
 from drmpc.policy.checkpoint import apply_policy_weights
 from drmpc.rl.agents import Agent, make_agent
 from drmpc.rl.buffer import ReplayBuffer, observation_shapes
-from drmpc.rl.io import MetricsLog, atomic_write_json, save_checkpoint
+from drmpc.rl.io import MetricsLog, atomic_write_json, load_checkpoint, save_checkpoint
 from drmpc.rl.trainer import (
     ExperimentConfig,
     Rolling,
@@ -125,6 +127,9 @@ class LearnerService:
         out_dir: run folder (created).
         config: transport and publication settings.
         progress: show a progress bar on stderr.
+        resume: continue the run in ``out_dir`` from its ``checkpoint.pt``: the saved
+            experiment config is used (``cfg`` is ignored) and, unless ``config`` is
+            given, the saved transport settings; the robot reconnects and streams on.
 
     Raises:
         ValueError: an unusable configuration or a model other than :data:`REMOTE_MODELS`.
@@ -137,7 +142,13 @@ class LearnerService:
         out_dir: str | Path,
         config: LearnerConfig | None = None,
         progress: bool = False,
+        resume: bool = False,
     ):
+        self.out = Path(out_dir)
+        state: dict[str, Any] | None = None
+        if resume:
+            cfg, saved_config, state = _resume_state(self.out)
+            config = config or saved_config
         validate(cfg)
         t = cfg.train
         if t.model not in REMOTE_MODELS:
@@ -146,7 +157,6 @@ class LearnerService:
             )
         self.cfg = cfg
         self.config = config or LearnerConfig()
-        self.out = Path(out_dir)
         self.progress = progress
         if t.threads > 0:
             torch.set_num_threads(t.threads)
@@ -178,7 +188,10 @@ class LearnerService:
         self.weights_bytes = 0
         """Size of the last weight message in bytes."""
         self.out.mkdir(parents=True, exist_ok=True)
-        atomic_write_json(self.out / "config.json", to_dict(cfg))
+        if state is None:
+            atomic_write_json(self.out / "config.json", to_dict(cfg))
+        else:
+            self._load_state(state)
         atomic_write_json(self.out / "learner.json", to_dict(self.config))
         self._ctx = zmq.Context()
         t_ep, w_ep = endpoints(self.config.bind)
@@ -194,7 +207,11 @@ class LearnerService:
             except zmq.ZMQError as exc:
                 self._close()
                 raise RuntimeError(f"cannot bind {ep}: {exc}") from None
-        self.log = MetricsLog(self.out, tensorboard=t.tensorboard)
+        self.log = MetricsLog(
+            self.out,
+            resume_step=None if state is None else self.transitions,
+            tensorboard=t.tensorboard,
+        )
 
     # ------------------------------------------------------------------ publishing
     def weights(self) -> PolicyWeights:
@@ -264,13 +281,14 @@ class LearnerService:
         pause = self.config.pause_every
         if pause > 0 and done % pause == 0:
             due = True
+        if due:
+            self.publish()
+        # After publishing, so that a checkpoint holds the version the robot has seen.
         if done % t.log_every == 0 or done == t.steps:
             self._log(done)
             self._logged = done
         if done % t.checkpoint_every == 0 and done < t.steps:
             self.save(done)
-        if due:
-            self.publish()
 
     def _log(self, done: int) -> None:
         t = self.cfg.train
@@ -302,12 +320,31 @@ class LearnerService:
             "detector": self.detector.state_dict() if self.detector is not None else {},
             "rng": self.rng.bit_generator.state,
             "torch_rng": torch.get_rng_state(),
+            "rolling": self.rolling.state_dict(),
+            "sums": dict(self._sums),
+            "count": self._count,
+            # Publication numbering continues after a resume, so versions never go back.
+            "version": self.version,
+            "weights_bytes": self.weights_bytes,
         }
         save_checkpoint(self.out / "checkpoint.pt", state)
         save_checkpoint(
             self.out / f"policy_step{step:06d}.pt",
             policy_payload(self.cfg, self.agent, self.detector, step),
         )
+
+    def _load_state(self, s: dict[str, Any]) -> None:
+        self.agent.load_state_dict(s["agent"])
+        self.buffer.load_state_dict(s["buffer"])
+        if self.detector is not None and s["detector"]:
+            self.detector.load_state_dict(s["detector"])
+        self.rng.bit_generator.state = s["rng"]
+        torch.set_rng_state(s["torch_rng"])
+        self.rolling.load_state_dict(s["rolling"])
+        self._sums, self._count = dict(s["sums"]), int(s["count"])
+        self.transitions = self._logged = int(s["step"])
+        self.updates = self._updates_at_publish = int(s["updates"])
+        self.version, self.weights_bytes = int(s["version"]), int(s["weights_bytes"])
 
     # ------------------------------------------------------------------ the loop
     def serve(self, stop: threading.Event | None = None) -> Path:
@@ -361,6 +398,16 @@ class LearnerService:
         self._pull.close(linger=0)
         self._pub.close()
         self._ctx.term()
+
+
+def _resume_state(out: Path) -> tuple[ExperimentConfig, LearnerConfig, dict[str, Any]]:
+    """The saved experiment config, transport settings and learner state of a run folder."""
+    for name in ("config.json", "learner.json", "checkpoint.pt"):
+        if not (out / name).is_file():
+            raise FileNotFoundError(f"cannot resume: {out / name} does not exist")
+    cfg = from_dict(ExperimentConfig, json.loads((out / "config.json").read_text()))
+    lc = from_dict(LearnerConfig, json.loads((out / "learner.json").read_text()))
+    return cfg, lc, load_checkpoint(out / "checkpoint.pt", kind="learner-state")
 
 
 # ------------------------------------------------------------------------ the simulated robot

@@ -142,6 +142,25 @@ class Rolling:
             out["ood/override_fraction"] = float(np.mean(self.overridden))
         return out
 
+    def state_dict(self) -> dict[str, Any]:
+        """The windows as plain lists (for checkpoints)."""
+        return {
+            "outcomes": ["" if o is None else o for o in self.outcomes],
+            "rewards": list(self.rewards),
+            "terms": {k: list(v) for k, v in self.terms.items()},
+            "in_dist": list(self.in_dist),
+            "overridden": list(self.overridden),
+        }
+
+    def load_state_dict(self, r: dict[str, Any]) -> None:
+        """Append the windows of :meth:`state_dict` (to a fresh instance)."""
+        self.outcomes.extend(o or None for o in r["outcomes"])
+        self.rewards.extend(r["rewards"])
+        for k, v in r["terms"].items():
+            self.terms[k].extend(v)
+        self.in_dist.extend(r["in_dist"])
+        self.overridden.extend(r["overridden"])
+
 
 def make_heuristic(env_config: EnvConfig, corridor_width: float) -> HeuristicPolicy:
     """The CVMM heuristic of the OOD pipeline for an environment configuration."""
@@ -323,13 +342,7 @@ class Trainer:
             "rng": self.rng.bit_generator.state,
             "torch_rng": torch.get_rng_state(),
             "detector": self.detector.state_dict() if self.detector is not None else {},
-            "rolling": {
-                "outcomes": ["" if o is None else o for o in self.rolling.outcomes],
-                "rewards": list(self.rolling.rewards),
-                "terms": {k: list(v) for k, v in self.rolling.terms.items()},
-                "in_dist": list(self.rolling.in_dist),
-                "overridden": list(self.rolling.overridden),
-            },
+            "rolling": self.rolling.state_dict(),
             "learner_sums": dict(self.learner_sums),
             "learner_count": self.learner_count,
             "episode_returns": list(self.episode_returns),
@@ -345,13 +358,7 @@ class Trainer:
         torch.set_rng_state(s["torch_rng"])
         if self.detector is not None and s["detector"]:
             self.detector.load_state_dict(s["detector"])
-        r = s["rolling"]
-        self.rolling.outcomes.extend(o or None for o in r["outcomes"])
-        self.rolling.rewards.extend(r["rewards"])
-        for k, v in r["terms"].items():
-            self.rolling.terms[k].extend(v)
-        self.rolling.in_dist.extend(r["in_dist"])
-        self.rolling.overridden.extend(r["overridden"])
+        self.rolling.load_state_dict(s["rolling"])
         self.learner_sums = dict(s["learner_sums"])
         self.learner_count = int(s["learner_count"])
         self.episode_returns.extend(s["episode_returns"])

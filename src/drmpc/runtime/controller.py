@@ -18,9 +18,13 @@ check and the heuristic's backup action otherwise (the paper's heuristic baselin
 checkpoint written by ``drmpc train`` runs its actor deterministically, and a ``dr-mpc-ood``
 checkpoint also its OOD detector with the CVMM safety filter, as
 :class:`drmpc.policy.checkpoint.LearnedPolicy` does in simulation (threshold at its
-end-of-training scale). The checkpoint is loaded without a simulator: its saved config gives
-the observation layout, robot, MPC, human radius and raise margins, and a configuration the
-caller sets explicitly must agree with it (:class:`CheckpointError` names the fields).
+end-of-training scale). With ``ControllerConfig.explore`` the actor samples its action
+instead, as in training (:func:`drmpc.rl.trainer.choose_action`: the exploring action goes
+through the same OOD + CVMM pipeline, the threshold at the scale of
+:attr:`Controller.data_step`), for learning on the robot (:mod:`drmpc.runtime.learning`).
+The checkpoint is loaded without a simulator: its saved config gives the observation layout,
+robot, MPC, human radius and raise margins, and a configuration the caller sets explicitly
+must agree with it (:class:`CheckpointError` names the fields).
 
 Inputs of :meth:`Controller.tick`
     ``t`` is the tick time in seconds on any monotonic clock; it must increase strictly from
@@ -54,7 +58,11 @@ What a tick does (``Command.mode`` records which branch ran)
        ``"path_tracking_no_people"`` (what the paper's robot learned to do in human-free
        areas). Otherwise ``"policy"``. A non-finite policy output falls back to a_MPC,
        ``"fallback_mpc"``. Reaching the goal region (within ``goal_radius`` of the path's end,
-       in its last ``goal_radius`` of arclength) stops, ``"stopped_goal_reached"``.
+       in its last ``goal_radius`` of arclength) stops, ``"stopped_goal_reached"`` (the
+       state is still built, as the terminal s' of the last transition).
+    Every decision step is recorded in :attr:`Controller.last_tick` (an
+    :class:`~drmpc.runtime.experience.Tick`), from which
+    :class:`~drmpc.runtime.experience.TransitionBuilder` makes transitions.
 
 Timing
     The state's histories hold one entry per tick, and the network was trained with one
@@ -105,6 +113,7 @@ from drmpc.control.mpc import MPCConfig, MPCTracker
 from drmpc.obs.builder import Observation, ObservationBuilder
 from drmpc.policy.checkpoint import CheckpointPolicy, apply_policy_weights, load_policy_checkpoint
 from drmpc.rl.io import CheckpointError
+from drmpc.runtime.experience import Tick
 from drmpc.safety.heuristic import HeuristicConfig, HeuristicPolicy
 from drmpc.safety.ood import KNNOODDetector
 from drmpc.scenario.path import Localisation, Path
@@ -189,6 +198,11 @@ class ControllerConfig:
             The state's path nodes depend on it, so a :class:`Path` passed to the controller
             must have been built with it.
         device: torch device of a checkpoint's actor ("cpu").
+        explore: sample the actor's stochastic policy (cell from the categorical, alpha with
+            the scheduled exploration noise; the tanh Gaussian for the baselines) instead of
+            its deterministic mode, as in training (False; a checkpoint policy only). The OOD
+            threshold then follows :attr:`Controller.data_step`, as the trainer's does.
+        explore_seed: seeds the action sampling of ``explore`` (0).
         torch_threads: if set, ``torch.set_num_threads`` (process-wide) when a checkpoint is
             loaded; ``None`` leaves torch's setting alone.
     """
@@ -209,6 +223,8 @@ class ControllerConfig:
     human_radius: float | None = None
     node_spacing: float | None = None
     device: str = "cpu"
+    explore: bool = False
+    explore_seed: int = 0
     torch_threads: int | None = None
 
     def __post_init__(self) -> None:
@@ -277,6 +293,10 @@ class Command:
         history_restarted: the histories were restarted this tick (first tick, long gap,
             after a stale-pose stop).
         gap_s: seconds since the last decision step, ``None`` on the first.
+        learner_action: what a learner stores instead of the executed (v, w): the baselines'
+            own action (residual DRL's correction) when no filter replaced it; ``None``: the
+            executed action is stored (DR-MPC, an override, no network), as
+            :func:`drmpc.rl.trainer.stored_action` decides.
 
     Repeated commands (``"holding_missing_pose"``, ``"repeated_early_tick"``) carry the
     decision record of the command they repeat, with this tick's ``mode``, ``t``,
@@ -299,6 +319,7 @@ class Command:
     people_in_state: int = 0
     history_restarted: bool = False
     gap_s: float | None = None
+    learner_action: tuple[float, float] | None = None
 
     @property
     def action(self) -> tuple[float, float]:
@@ -402,6 +423,19 @@ class Controller:
                 f"unknown policy {spec!r}: use one of {', '.join(BUILTIN_POLICIES)} "
                 "or the path of a checkpoint written by 'drmpc train'"
             )
+        if c.explore and self._checkpoint is None:
+            raise ValueError(
+                f"ControllerConfig.explore needs a checkpoint policy; {self.policy_name!r} "
+                "has no stochastic policy to sample"
+            )
+        if c.explore:
+            assert self._checkpoint is not None
+            # Our own stream: the exploring actions depend on explore_seed only.
+            self._checkpoint.agent.act_generator.manual_seed(c.explore_seed)
+        self.data_step = 0
+        """Data step of the exploration schedule and the OOD threshold (``explore`` only)."""
+        self.total_steps: int | None = None
+        """Data steps of the training run the threshold schedule spans (``None``: its end)."""
         self._cfg = self._resolve(c, self._checkpoint)
         r = self._cfg.robot
         self.period = c.period if c.period is not None else r.dt
@@ -437,6 +471,25 @@ class Controller:
     def observation_config(self) -> ObservationConfig:
         """The resolved observation config."""
         return self._cfg.obs
+
+    @property
+    def termination(self) -> TerminationConfig:
+        """The resolved termination config (goal region, raise margins)."""
+        return self._cfg.termination
+
+    @property
+    def human_radius(self) -> float:
+        """Person radius in metres (CVMM check, raise distances)."""
+        return self._cfg.human_radius
+
+    @property
+    def last_tick(self) -> Tick | None:
+        """The record of the last decision step (``None`` before one), for transitions.
+
+        A tick that made no decision step (a repeated or stop command without a new state)
+        leaves it unchanged: compare its ``t`` with the command's.
+        """
+        return self._last_tick
 
     @property
     def kind(self) -> str:
@@ -490,6 +543,7 @@ class Controller:
         self._last_pose_t: float | None = None
         self._last_cmd: Command | None = None
         self._last_obs: Observation | None = None
+        self._last_tick: Tick | None = None
 
     def set_path(
         self,
@@ -548,6 +602,21 @@ class Controller:
     def weights_version(self) -> int | None:
         """Version of the last update :meth:`load_weights` applied (``None``: the checkpoint's)."""
         return self._weights_version
+
+    def set_data_step(self, step: int, total_steps: int | None = None) -> None:
+        """Set the data step the exploring policy follows (``explore`` only).
+
+        As in training, the step sets the exploration-noise schedule, and the OOD threshold
+        scale is at ``step / (total_steps - 1)`` of its schedule (``None``: its end).
+
+        Args:
+            step: experience tuples collected so far (the learner's count).
+            total_steps: data steps of the training run (the learner's ``train.steps``).
+        """
+        if step < 0 or (total_steps is not None and total_steps < 1):
+            raise ValueError(f"need step >= 0 and total_steps >= 1, got {step}, {total_steps}")
+        self.data_step = int(step)
+        self.total_steps = total_steps
 
     def tick(
         self,
@@ -740,17 +809,34 @@ class Controller:
 
         loc = self._path.localise(pose[:2], hint_s=self._s)
         self._s = loc.s
-        if c.stop_at_goal and self._at_goal(pose, loc):
-            self._goal_reached = True
-            return self._stop("stopped_goal_reached", t, t0, gap, loc)
-
         fresh = t - stamp <= c.people_timeout
-        self._push_people(pose, rows if fresh else rows[:0])
+        used = rows if fresh else rows[:0]
+        self._push_people(pose, used)
         mpc = self.mpc.solve((float(pose[0]), float(pose[1]), float(pose[2])), self._path, loc.s)
         obs = self.builder.build(self._path, loc, mpc.actions)
         self._last_obs = obs
         a_mpc = np.asarray(obs["mpc_actions"][0], dtype=np.float64)
         n_people = int(np.count_nonzero(obs["human_lengths"]))
+        tick = Tick(
+            t=t,
+            pose=pose.copy(),
+            velocity=None if restart else self.builder.past_actions[-1].copy(),
+            localisation=loc,
+            observation=obs,
+            people=used.copy(),
+            people_stamp=stamp,
+            past_velocities=self.builder.past_actions.copy(),
+            restarted=restart,
+            action=(0.0, 0.0),
+            mode="stopped_goal_reached",
+            path=self._path,
+            corridor_width=self._corridor_width,
+        )
+        if c.stop_at_goal and self._at_goal(pose, loc):
+            # The state is built all the same: it is s' of the terminal transition.
+            self._goal_reached = True
+            self._last_tick = tick
+            return self._stop("stopped_goal_reached", t, t0, gap, loc)
 
         record: dict[str, Any] = {}
         if n_people == 0 and c.path_tracking_without_people:
@@ -777,6 +863,15 @@ class Controller:
             **record,
         )
         self._last_cmd = cmd
+        self._last_tick = dataclasses.replace(
+            tick,
+            action=cmd.action,
+            mode=mode,
+            cell=-1 if cmd.cell is None else cmd.cell,
+            learner_action=cmd.learner_action,
+            ood=cmd.ood,
+            overridden=cmd.overridden,
+        )
         return cmd
 
     def _act(self, obs: Observation, a_mpc: FloatArray, record: dict[str, Any]) -> FloatArray:
@@ -792,22 +887,33 @@ class Controller:
         assert ck is not None
         import torch  # already loaded with the checkpoint
 
+        # The trainer's choose_action, restated: runtime/ must not import the trainer (it
+        # imports the simulator). tests/runtime/test_experience.py checks they agree.
+        explore = self.config.explore
+        step = self.data_step if explore else 0
         # inference_mode skips autograd's version bookkeeping as well: about 15% of the
         # batch-1 forward, with identical numbers.
         with torch.inference_mode():
-            d = ck.agent.act(obs, explore=False, step=0)
+            d = ck.agent.act(obs, explore=explore, step=step)
         action = np.asarray(d.action, dtype=np.float64)
         if d.cell >= 0:
             record["cell"] = int(d.cell)
             record["alpha"] = float(d.metrics["alpha_chosen"])
+        overridden = False
         if ck.detector is not None and self._heuristic is not None and d.embedding is not None:
-            # Progress 1: the threshold at its end-of-training scale, as LearnedPolicy uses.
-            in_dist = bool(ck.detector.is_in_distribution(d.embedding[None], 1.0)[0])
-            overridden = False
+            # Deterministic: the threshold at its end-of-training scale, as LearnedPolicy
+            # uses; exploring: the trainer's schedule at this data step.
+            progress = 1.0
+            if explore and self.total_steps is not None:
+                progress = step / max(self.total_steps - 1, 1)
+            in_dist = bool(ck.detector.is_in_distribution(d.embedding[None], progress)[0])
             if not in_dist:
                 action, overridden = self._heuristic.safety_filter(obs, action, a_mpc)
             record["ood"] = not in_dist
             record["overridden"] = overridden
+        if not (overridden or ck.agent.is_drmpc):
+            la = np.asarray(d.learner_action, dtype=np.float64)
+            record["learner_action"] = (float(la[0]), float(la[1]))
         return action
 
     def _at_goal(self, pose: FloatArray, loc: Localisation) -> bool:

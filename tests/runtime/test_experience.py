@@ -386,3 +386,61 @@ def test_experience_module_is_numpy_only():
         "assert not bad, bad\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True, timeout=120)
+
+
+def test_robot_learner_over_a_real_link_to_a_learner(tmp_path):
+    """The whole robot side (controller exploring, rewards from ticks, pauses, weight swaps)
+    against a learner service over ZeroMQ; the simulator only plays the world."""
+    import threading
+
+    from drmpc.config_io import apply_overrides
+    from drmpc.rl.remote import LearnerConfig, LearnerService
+    from drmpc.runtime.streaming import RobotLink
+
+    cfg = apply_overrides(
+        ExperimentConfig(train=TrainConfig(model="dr-mpc", steps=24, seed=0)),
+        {
+            "train.batch_size": 8,
+            "train.warmup_steps": 4,
+            "train.log_every": 8,
+            "train.checkpoint_every": 100,
+            "train.window": 8,
+            "train.tensorboard": False,
+            "train.threads": 1,
+        },
+    )
+    ep = f"ipc://{tmp_path}/link"
+    service = LearnerService(cfg, tmp_path / "learner", LearnerConfig(bind=ep, pause_every=8))
+    stop = threading.Event()
+    server = threading.Thread(target=service.serve, args=(stop,), daemon=True)
+    server.start()
+    try:
+        # The learner's untrained weights, as the robot's starting policy file.
+        start = tmp_path / "start.pt"
+        save_checkpoint(start, policy_payload(cfg, service.agent, None, 0))
+        scen = tmp_path / "world.yaml"
+        scen.write_text(SCENARIO)
+        env = PathCrowdEnv(str(scen))
+        env.reset(seed=0)
+        ctrl = Controller(str(start), [[0, 0], [8, 0]], config=ControllerConfig(explore=True))
+        loop = RobotLearner(ctrl, RobotLink(ep))
+        loop.start()
+        actor = ctrl._checkpoint.agent.actor
+        first = {k: v.clone() for k, v in actor.state_dict().items()}
+        sent, t = [], 0.0
+        while len(sent) < 24 and t < 60.0:
+            t += DT
+            out = loop.tick(t, env.pose, env.velocity, people_of(env))
+            if out.transition is not None:
+                sent.append(out.transition)
+            env.step(np.array(out.command.action))
+        loop.close()
+        server.join(timeout=60)
+    finally:
+        stop.set()
+        server.join(timeout=10)
+    assert len(sent) == 24 and service.transitions == 24
+    assert service.updates == 2 * (24 - 7)  # updates once the buffer holds a batch of 8
+    changed = [k for k, v in actor.state_dict().items() if not torch.equal(v, first[k])]
+    assert changed, "the robot never swapped in the learner's updated weights"
+    assert ctrl.weights_version >= 2

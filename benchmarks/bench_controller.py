@@ -1,7 +1,7 @@
 """Tick latency of the real-robot controller (``drmpc.runtime.Controller``).
 
 Run:  .venv/bin/python benchmarks/bench_controller.py [--ticks 300] [--people 6 30]
-      [--checkpoint PATH] [--ood-size 37500]
+      [--checkpoint PATH] [--ood-size 37500] [--compile]
 
 For each policy (``mpc``, ``heuristic``, a DR-MPC w/ OOD checkpoint) and crowd size, the
 controller drives a simulated unicycle along a 100 m line (exact arcs at the controller's
@@ -13,7 +13,9 @@ The OOD checkpoint is trained here for 30 steps unless ``--checkpoint`` names on
 run's detector holds no states (every query would be answered without a search), so its
 index is replaced by ``--ood-size`` random unit vectors with a zero threshold: every state is
 then OOD, and each tick pays both the K-NN query over a full-size buffer (the paper's 37,500
-states) and the CVMM safety filter, the worst case. Target: p99 <= 5 ms per tick.
+states) and the CVMM safety filter, the worst case. Target: p99 <= 5 ms per tick. ``--compile`` adds
+the checkpoint with ``ControllerConfig(compile=True)`` (torch.compile of the actor); the
+"build s" column is the controller's construction time, compile included.
 """
 
 from __future__ import annotations
@@ -57,9 +59,14 @@ def train_tiny_ood(out: str) -> str:
     return str(Trainer(ExperimentConfig(train=train), out, progress=False).run())
 
 
-def run(policy: str, n_people: int, ticks: int, ood_size: int, seed: int) -> dict[str, object]:
+def run(
+    policy: str, n_people: int, ticks: int, ood_size: int, seed: int, compile_actor: bool = False
+) -> dict[str, object]:
     """Time ``ticks`` controller ticks; returns the latency figures and the mode counts."""
-    ctrl = Controller(policy, [[0.0, 0.0], [100.0, 0.0]], config=ControllerConfig())
+    t0 = time.perf_counter()
+    config = ControllerConfig(compile=compile_actor)
+    ctrl = Controller(policy, [[0.0, 0.0], [100.0, 0.0]], config=config)
+    build_s = time.perf_counter() - t0
     det = ctrl.ood_detector
     if det is not None and ood_size > det.size:
         vecs = np.random.default_rng(seed).standard_normal((ood_size, det.dim))
@@ -94,6 +101,7 @@ def run(policy: str, n_people: int, ticks: int, ood_size: int, seed: int) -> dic
         "p99": float(np.percentile(ms, 99)),
         "max": float(ms.max()),
         "modes": dict(modes),
+        "build_s": build_s,
     }
 
 
@@ -107,6 +115,11 @@ def main() -> None:
         "--ood-size", type=int, default=37_500, help="pad a smaller OOD index to this many states"
     )
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument(
+        "--compile",
+        action="store_true",
+        help="also time the checkpoint with ControllerConfig(compile=True)",
+    )
     args = ap.parse_args()
     torch.set_num_threads(1)
 
@@ -121,21 +134,30 @@ def main() -> None:
             f"load average {os.getloadavg()[0]:.2f} (1 min) at start; torch threads 1"
         )
         print(f"{args.ticks} timed ticks per case after {WARMUP} warm-up ticks\n")
-        print("| policy | people | median ms | p90 ms | p99 ms | max ms | modes |")
-        print("|---|---|---|---|---|---|---|")
-        worst = 0.0
-        for label, spec in (("mpc", "mpc"), ("heuristic", "heuristic"), ("dr-mpc-ood", ckpt)):
+        print("| policy | people | median ms | p90 ms | p99 ms | max ms | build s | modes |")
+        print("|---|---|---|---|---|---|---|---|")
+        worst = {False: 0.0, True: 0.0}
+        cases = [("mpc", "mpc", False), ("heuristic", "heuristic", False)]
+        cases.append(("dr-mpc-ood", ckpt, False))
+        if args.compile:
+            cases.append(("dr-mpc-ood compiled", ckpt, True))
+        for label, spec, compiled in cases:
             for n in args.people:
-                r = run(spec, n, args.ticks, args.ood_size, args.seed)
-                worst = max(worst, float(r["p99"]))  # type: ignore[arg-type]
+                r = run(spec, n, args.ticks, args.ood_size, args.seed, compiled)
+                worst[compiled] = max(worst[compiled], float(r["p99"]))  # type: ignore[arg-type]
                 modes = ", ".join(f"{k} {v}" for k, v in sorted(r["modes"].items()))  # type: ignore[attr-defined]
                 print(
                     f"| {label} | {n} | {r['median']:.2f} | {r['p90']:.2f} | {r['p99']:.2f} "
-                    f"| {r['max']:.2f} | {modes} |"
+                    f"| {r['max']:.2f} | {r['build_s']:.1f} | {modes} |"
                 )
         print(f"\nload average {os.getloadavg()[0]:.2f} (1 min) at the end")
-        verdict = "meets" if worst <= TARGET_P99_MS else "misses"
-        print(f"worst p99 {worst:.2f} ms {verdict} the target of {TARGET_P99_MS} ms")
+        for compiled in (False, True) if args.compile else (False,):
+            verdict = "meets" if worst[compiled] <= TARGET_P99_MS else "misses"
+            what = "compiled actor" if compiled else "eager actor"
+            print(
+                f"{what}: worst p99 {worst[compiled]:.2f} ms {verdict} the target of "
+                f"{TARGET_P99_MS} ms"
+            )
 
 
 if __name__ == "__main__":

@@ -93,6 +93,24 @@ def test_checkpoint_matches_learned_policy(checkpoint):
         assert all(c.ood is None and c.overridden is None for c in cmds)
 
 
+def test_compiled_controller_matches_eager(checkpoint):
+    env = PathCrowdEnv("paper")
+    env.reset(seed=3, options={"leg": 1})
+    width = env.spec_scenario.corridor_width
+    eager = Controller(checkpoint, env.path, width)
+    compiled = Controller(checkpoint, env.path, width, ControllerConfig(compile=True))
+    assert compiled._checkpoint is not None and compiled._checkpoint.agent.compiled
+    for k in range(30):
+        people = people_of(env)
+        a = eager.tick(k * DT, env.pose, env.velocity, people)
+        b = compiled.tick(k * DT, env.pose, env.velocity, people)
+        np.testing.assert_allclose(b.action, a.action, rtol=1e-5, atol=1e-6)
+        assert (b.mode, b.cell, b.ood, b.overridden) == (a.mode, a.cell, a.ood, a.overridden)
+        _, _, terminated, truncated, _ = env.step(np.asarray(a.action))
+        if terminated or truncated:
+            break
+
+
 def test_checkpoint_config_mismatch_names_fields(checkpoint):
     cfg = ControllerConfig(obs=ObservationConfig(max_humans=4, history=5))
     with pytest.raises(CheckpointError, match="obs config.*history.*max_humans"):

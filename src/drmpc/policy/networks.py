@@ -155,7 +155,21 @@ def _gru_plan(lengths: Tensor, history: int) -> GRUPlan:
     return GRUPlan(steps=steps, lengths=lengths, full=full, end_masks=tuple(masks))
 
 
-def _human_inputs(humans: Tensor, lengths: Tensor) -> tuple[Tensor, GRUPlan, Tensor, Tensor]:
+def _static_gru_plan(lengths: Tensor, history: int) -> GRUPlan:
+    """A plan whose Python-side fields never depend on the data: all ``history`` steps run.
+
+    Each sequence is still read at its own length, so the output equals :func:`_gru_plan`'s;
+    only the steps past the longest history are extra work. A graph compiled over it
+    (:mod:`drmpc.policy.compiled`) is therefore valid for every input of its shapes.
+    """
+    dtype = torch.get_default_dtype()
+    masks = [None, *((lengths == s).to(dtype) for s in range(1, history + 1))]
+    return GRUPlan(steps=history, lengths=lengths, full=False, end_masks=tuple(masks))
+
+
+def _human_inputs(
+    humans: Tensor, lengths: Tensor, static_plan: bool = False
+) -> tuple[Tensor, GRUPlan, Tensor, Tensor]:
     """``humans (B, M, H, 2)``, ``lengths (B, M)`` -> GRU inputs, plan, key mask, any-human."""
     history = humans.shape[2]
     steps_valid = torch.arange(history, device=humans.device) < lengths.unsqueeze(-1)
@@ -166,19 +180,25 @@ def _human_inputs(humans: Tensor, lengths: Tensor) -> tuple[Tensor, GRUPlan, Ten
     valid = lengths_mb > 0
     key_mask = torch.zeros(valid.shape, dtype=humans.dtype, device=humans.device)
     key_mask.masked_fill_(~valid, _MASK_VALUE)
-    plan = _gru_plan(lengths_mb.reshape(-1), history)
+    make_plan = _static_gru_plan if static_plan else _gru_plan
+    plan = make_plan(lengths_mb.reshape(-1), history)
     return humans_t, plan, key_mask, valid.any(dim=0).to(humans.dtype)
 
 
-def prepare_inputs(obs: Mapping[str, Tensor]) -> EncoderInputs:
+def prepare_inputs(obs: Mapping[str, Tensor], static_plan: bool = False) -> EncoderInputs:
     """Flatten and mask a batch of observation tensors once (see :class:`EncoderInputs`).
 
     Entries of ``humans`` beyond a slot's valid length are zeroed here, so whatever an empty or
     partly filled slot holds can never reach an output.
+
+    Args:
+        obs: observation tensors (see :func:`obs_to_tensors`).
+        static_plan: run the human GRU for every history step whatever the valid lengths
+            (same outputs, data-independent control flow; for compiled graphs).
     """
     batch = obs["path"].shape[0]
     humans_t, plan, key_mask, any_human = _human_inputs(
-        obs["humans"], obs["human_lengths"].to(torch.int64)
+        obs["humans"], obs["human_lengths"].to(torch.int64), static_plan
     )
     return EncoderInputs(
         humans_t=humans_t,

@@ -15,6 +15,7 @@ import torch
 from torch import nn
 
 from drmpc.obs.builder import Observation
+from drmpc.policy.compiled import InferenceFn, compile_deterministic
 from drmpc.policy.config import DRMPCConfig, NaiveDRLConfig, NetworkConfig, ResidualDRLConfig
 from drmpc.policy.networks import (
     DRMPCActor,
@@ -23,7 +24,7 @@ from drmpc.policy.networks import (
     ResidualDRLActor,
     obs_to_tensors,
 )
-from drmpc.rl.buffer import ReplayBatch, batch_to_torch
+from drmpc.rl.buffer import ReplayBatch, batch_to_torch, observation_shapes
 from drmpc.rl.dsac import DSACConfig, DSACLearner, SACConfig, SACLearner
 from drmpc.sim.config import ObservationConfig, RobotConfig
 
@@ -108,6 +109,8 @@ class Agent:
     ):
         self.kind = kind
         self.device = device
+        self.obs_config = obs
+        self._deterministic: InferenceFn | None = None
         self.actor = build_actor(kind, config, obs, robot).to(device)
         critics = DRMPCCritic(obs, config.network).to(device)
         self.act_generator = torch.Generator(device).manual_seed(seed * 2 + 1)
@@ -120,14 +123,29 @@ class Agent:
             assert isinstance(self.actor, (NaiveDRLActor, ResidualDRLActor))
             self.learner = SACLearner(self.actor, critics, config.sac, device, learn_gen)
 
+    def compile_inference(self) -> None:
+        """Compile the actor's deterministic batch-1 forward (:mod:`drmpc.policy.compiled`).
+
+        :meth:`act` then uses it whenever it does not explore. Takes tens of seconds.
+        """
+        shapes = observation_shapes(self.obs_config)
+        example = {k: np.zeros(shape, dtype) for k, (shape, dtype) in shapes.items()}
+        self._deterministic = compile_deterministic(self.actor, example, self.device)
+
+    @property
+    def compiled(self) -> bool:
+        """Whether :meth:`compile_inference` has run."""
+        return self._deterministic is not None
+
     @torch.no_grad()
     def act(self, obs: Observation, explore: bool, step: int) -> Decision:
         """Choose an action in one state (sampling when ``explore``, else deterministic)."""
         t = obs_to_tensors({k: v[None] for k, v in obs.items()}, self.device)
         self.learner.set_data_step(step)
+        fast = self._deterministic if not explore else None
         if isinstance(self.actor, DRMPCActor):
             std = self.learner.exploration_std if explore else 0.0
-            out = self.actor(t, not explore, std, self.act_generator)
+            out = fast(t) if fast else self.actor(t, not explore, std, self.act_generator)
             if explore:
                 cell = int(torch.multinomial(out.probs[0], 1, generator=self.act_generator))
             else:
@@ -140,7 +158,7 @@ class Agent:
                 "deviation_from_mpc": float(np.abs(action - obs["mpc_actions"][0]).max()),
             }
             return Decision(action, action, cell, out.embedding[0].cpu().numpy(), metrics)
-        out_g = self.actor(t, not explore, generator=self.act_generator)
+        out_g = fast(t) if fast else self.actor(t, not explore, generator=self.act_generator)
         executed = out_g.executed[0].cpu().numpy().astype(np.float64)
         learner_action = out_g.action[0].cpu().numpy().astype(np.float64)
         emb = out_g.embedding[0].cpu().numpy()

@@ -205,6 +205,10 @@ class ControllerConfig:
         explore_seed: seeds the action sampling of ``explore`` (0).
         torch_threads: if set, ``torch.set_num_threads`` (process-wide) when a checkpoint is
             loaded; ``None`` leaves torch's setting alone.
+        compile: compile the checkpoint actor's deterministic forward pass with
+            ``torch.compile`` when the controller is built (:mod:`drmpc.policy.compiled`;
+            ours, False). It halves the actor's share of a tick, costs tens of seconds at
+            construction and needs a C++ compiler. Not with ``explore``.
     """
 
     pose_timeout: float = 0.5
@@ -226,6 +230,7 @@ class ControllerConfig:
     explore: bool = False
     explore_seed: int = 0
     torch_threads: int | None = None
+    compile: bool = False
 
     def __post_init__(self) -> None:
         for name in ("pose_timeout", "people_timeout"):
@@ -259,6 +264,12 @@ class ControllerConfig:
                 _require(v > 0, name, v, "positive or None")
         if self.torch_threads is not None:
             _require(self.torch_threads >= 1, "torch_threads", self.torch_threads, ">= 1")
+        _require(
+            not (self.compile and self.explore),
+            "compile",
+            self.compile,
+            "False with explore=True (only the deterministic policy is compiled)",
+        )
 
 
 def _require(ok: bool, name: str, value: Any, what: str) -> None:
@@ -432,6 +443,15 @@ class Controller:
             assert self._checkpoint is not None
             # Our own stream: the exploring actions depend on explore_seed only.
             self._checkpoint.agent.act_generator.manual_seed(c.explore_seed)
+        if c.compile and self._checkpoint is not None:
+            try:
+                self._checkpoint.agent.compile_inference()
+            except Exception as exc:  # inductor's errors are long; keep the first line
+                first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+                raise RuntimeError(
+                    f"compiling the actor of {spec!r} failed ({type(exc).__name__}: {first}); "
+                    "build the controller with ControllerConfig(compile=False)"
+                ) from exc
         self.data_step = 0
         """Data step of the exploration schedule and the OOD threshold (``explore`` only)."""
         self.total_steps: int | None = None

@@ -8,7 +8,8 @@ consecutive decision steps (:class:`Tick`, recorded by
 (s, a, r, s', terminated) as an :class:`Experience`.
 
 How each reward term is obtained (the simulator's counterpart in
-:meth:`drmpc.sim.env.PathCrowdEnv._assess`; the formulas are the shared
+:meth:`drmpc.sim.env.PathCrowdEnv._assess`; both assemble the step with
+:func:`drmpc.sim.rewards.assess_step`, and the formulas are the shared
 :func:`drmpc.sim.rewards.compute_rewards`)
 
 * path advancement, deviation: the controller's localisation on the taught path (the
@@ -59,8 +60,15 @@ from numpy.typing import NDArray
 from drmpc.obs.builder import Observation
 from drmpc.scenario.path import Localisation, Path
 from drmpc.sim.config import RewardConfig, RobotConfig, TerminationConfig
-from drmpc.sim.geometry import wrap_scalar
-from drmpc.sim.rewards import StepFacts, compute_rewards, human_changes
+from drmpc.sim.rewards import (
+    OUTCOME_PRIORITY,
+    StepFacts,
+    assess_step,
+    compute_rewards,
+    first_outcome,
+    goal_flags,
+    human_changes,
+)
 
 FloatArray = NDArray[np.float64]
 
@@ -75,10 +83,6 @@ __all__ = [
 
 DISTURBANCE_MODELS = ("constant_velocity", "off")
 """Values of :attr:`ExperienceConfig.disturbance`."""
-
-OUTCOME_PRIORITY = ("safety_human", "safety_corridor", "actuation", "end_deviation", "success")
-"""Terminal outcomes, first match wins: the simulator's order (a raise on the goal step
-counts as a raise)."""
 
 
 @dataclass(frozen=True)
@@ -392,30 +396,17 @@ class TransitionBuilder:
         rel = tick.people[:, 1:3] - tick.pose[:2]
         return np.hypot(rel[:, 0], rel[:, 1])
 
-    def _goal_flags(self, tick: Tick) -> tuple[bool, bool, bool]:
-        """``(at_goal, success, end_deviation)`` exactly as the simulator decides them."""
-        t = self.termination
-        loc, path = tick.localisation, tick.path
-        x, y, th = float(tick.pose[0]), float(tick.pose[1]), float(tick.pose[2])
-        goal = path.end_point
-        dist_goal = math.hypot(x - float(goal[0]), y - float(goal[1]))
-        at_goal = dist_goal < t.goal_radius and loc.s >= path.length - t.goal_radius - 1e-9
-        success = at_goal and abs(wrap_scalar(th - path.end_heading)) < t.goal_heading
-        end_deviation = (at_goal and not success) or (loc.beyond_end > 0.0 and not at_goal)
-        return at_goal, success, end_deviation
-
-    def _raises(self, tick: Tick) -> tuple[bool, bool]:
-        """``(human_raise, corridor_raise)`` at a tick."""
+    def _nearest_centre(self, tick: Tick) -> float:
         centre = self._centre_distances(tick)
-        human = bool(centre.size) and float(centre.min()) < self._raise_centre
-        margin = self.termination.corridor_raise_margin
-        corridor = tick.localisation.distance > 0.5 * tick.corridor_width - margin
-        return human, corridor
+        return float(centre.min()) if centre.size else float("inf")
 
     def _is_terminal_state(self, tick: Tick) -> bool:
         """Whether a state is still one the simulator's recovery would leave."""
-        human, corridor = self._raises(tick)
-        at_goal, _, end_deviation = self._goal_flags(tick)
+        t = self.termination
+        loc = tick.localisation
+        human = self._nearest_centre(tick) < self._raise_centre
+        corridor = loc.distance > 0.5 * tick.corridor_width - t.corridor_raise_margin
+        at_goal, _, end_deviation = goal_flags(tick.pose, loc, tick.path, t)
         return human or corridor or at_goal or end_deviation
 
     def _assess(
@@ -426,13 +417,11 @@ class TransitionBuilder:
         counterfactual: FloatArray,
     ) -> tuple[StepFacts, str | None]:
         loc = tick.localisation
-        human_raise, corridor_raise = self._raises(tick)
         actuation = (
             self._steps >= self.history - 1
             and float(np.abs(tick.past_velocities[:, 0]).sum())
             < self.termination.actuation_threshold
         )
-        _, success, end_deviation = self._goal_flags(tick)
         known = np.all(np.isfinite(velocities), axis=1) & np.all(
             np.isfinite(counterfactual), axis=1
         )
@@ -441,27 +430,21 @@ class TransitionBuilder:
         else:
             dv, dth = human_changes(velocities[known], counterfactual[known])
             edge = self._centre_distances(tick)[known] - self._collide_centre
-        facts = StepFacts(
+        facts, flags = assess_step(
+            pose=tick.pose,
+            loc=loc,
+            path=tick.path,
+            termination=self.termination,
             progress=loc.s - prev.localisation.s,
-            deviation=loc.distance,
-            heading_error=wrap_scalar(float(tick.pose[2]) - loc.heading),
-            end_deviation=end_deviation,
-            corridor_raise=corridor_raise,
+            nearest_centre=self._nearest_centre(tick),
+            raise_centre=self._raise_centre,
+            corridor_half_width=0.5 * tick.corridor_width,
             actuation=actuation,
-            human_raise=human_raise,
             human_speed_change=dv,
             human_heading_change=dth,
             human_edge_distance=edge,
         )
-        flags = {
-            "safety_human": human_raise,
-            "safety_corridor": corridor_raise,
-            "actuation": actuation,
-            "end_deviation": end_deviation,
-            "success": success,
-        }
-        outcome = next((name for name in OUTCOME_PRIORITY if flags[name]), None)
-        return facts, outcome
+        return facts, first_outcome(flags)
 
     def _people_motion(self, tick: Tick) -> tuple[FloatArray, FloatArray]:
         """Each person's velocity now and the counterfactual (their previous velocity).

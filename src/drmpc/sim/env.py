@@ -35,7 +35,13 @@ from drmpc.sim.geometry import unicycle_arc_scalar, wrap_scalar
 from drmpc.sim.humans import make_human_model
 from drmpc.sim.humans.base import HumanModel, HumanPlan
 from drmpc.sim.humans.replay import ReplaySpec
-from drmpc.sim.rewards import StepFacts, compute_rewards, human_changes
+from drmpc.sim.rewards import (
+    StepFacts,
+    assess_step,
+    compute_rewards,
+    first_outcome,
+    human_changes,
+)
 
 FloatArray = NDArray[np.float64]
 
@@ -284,7 +290,7 @@ class PathCrowdEnv(gym.Env[Observation, np.ndarray]):
         facts, flags = self._assess(loc, plan, progress=loc.s - prev_s)
         terms = compute_rewards(facts, self.config.reward)
         reward = float(sum(terms.values()))
-        outcome = self._outcome(flags)
+        outcome = first_outcome(flags)
         truncated = False
         if outcome is None and ep.steps >= self.max_episode_steps:
             outcome, truncated = "timeout", True
@@ -477,60 +483,39 @@ class PathCrowdEnv(gym.Env[Observation, np.ndarray]):
         self, loc: Localisation, plan: HumanPlan, progress: float
     ) -> tuple[StepFacts, dict[str, Any]]:
         cfg = self.config
-        t = cfg.termination
         centre = self._human_distances()
         nearest = float(centre.min()) if centre.size else float("inf")
-        human_raise = nearest < self._raise_centre
-        corridor_raise = loc.distance > self.corridor_half_width - t.corridor_raise_margin
-        h = cfg.obs.history
         actuation = (
-            self._episode.steps >= h - 1
-            and float(np.abs(self.builder.past_actions[:, 0]).sum()) < t.actuation_threshold
+            self._episode.steps >= cfg.obs.history - 1
+            and float(np.abs(self.builder.past_actions[:, 0]).sum())
+            < cfg.termination.actuation_threshold
         )
-        x, y, th = float(self._pose[0]), float(self._pose[1]), float(self._pose[2])
-        heading_error = wrap_scalar(th - loc.heading)
-        path = self.path
-        goal = path.end_point
-        dist_goal = math.hypot(x - float(goal[0]), y - float(goal[1]))
-        at_goal = dist_goal < t.goal_radius and loc.s >= path.length - t.goal_radius - 1e-9
-        success = at_goal and abs(wrap_scalar(th - path.end_heading)) < t.goal_heading
-        end_deviation = (at_goal and not success) or (loc.beyond_end > 0.0 and not at_goal)
         dv, dth = human_changes(plan.velocities, plan.counterfactual)
         edge = centre - self._collide_centre
         act = self.humans.active
         if not act.all():
             dv, dth, edge = dv[act], dth[act], edge[act]
-        facts = StepFacts(
+        facts, outcome_flags = assess_step(
+            pose=self._pose,
+            loc=loc,
+            path=self.path,
+            termination=cfg.termination,
             progress=progress,
-            deviation=loc.distance,
-            heading_error=heading_error,
-            end_deviation=end_deviation,
-            corridor_raise=corridor_raise,
+            nearest_centre=nearest,
+            raise_centre=self._raise_centre,
+            corridor_half_width=self.corridor_half_width,
             actuation=actuation,
-            human_raise=human_raise,
             human_speed_change=dv,
             human_heading_change=dth,
             human_edge_distance=edge,
         )
-        flags = {
-            "success": success,
-            "end_deviation": end_deviation,
-            "safety_human": human_raise,
-            "safety_corridor": corridor_raise,
-            "actuation": actuation,
+        flags: dict[str, Any] = {
+            **outcome_flags,
             "collision_human": nearest <= self._collide_centre,
             "collision_corridor": loc.distance > self.corridor_half_width,
             "min_edge": nearest - self._collide_centre,
         }
         return facts, flags
-
-    @staticmethod
-    def _outcome(flags: dict[str, Any]) -> str | None:
-        # Priority: safety first, so a raise on the goal step counts as a raise.
-        for name in ("safety_human", "safety_corridor", "actuation", "end_deviation", "success"):
-            if flags[name]:
-                return name
-        return None
 
     # ------------------------------------------------------------------ soft reset
     def _soft_reset(self) -> tuple[Observation, dict[str, Any]]:

@@ -22,13 +22,19 @@ step would not (ORCA humans turn toward new goals on their own).
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import math
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
 
-from drmpc.sim.config import RewardConfig
+from drmpc.sim.config import RewardConfig, TerminationConfig
+from drmpc.sim.geometry import wrap_scalar
+
+if TYPE_CHECKING:
+    from drmpc.scenario.path import Localisation, Path
 
 FloatArray = NDArray[np.float64]
 
@@ -139,3 +145,91 @@ def human_changes(
 def compute_rewards(facts: StepFacts, config: RewardConfig) -> dict[str, float]:
     """Every term of equation (1), scaled, by name."""
     return {name: fn(facts, config) for name, fn in REWARD_TERMS.items()}
+
+
+OUTCOME_PRIORITY = ("safety_human", "safety_corridor", "actuation", "end_deviation", "success")
+"""Terminal flags in the order that names a step's outcome: safety first, so a raise on the
+goal step counts as a raise."""
+
+
+def goal_flags(
+    pose: FloatArray, loc: Localisation, path: Path, termination: TerminationConfig
+) -> tuple[bool, bool, bool]:
+    """``(at_goal, success, end_deviation)`` of a robot pose on a path.
+
+    At the goal: within ``goal_radius`` of the end point *and* in the path's last stretch
+    (so a path that passes near its own end does not end early). Success additionally needs
+    the heading within ``goal_heading`` of the path's end heading; reaching the end without it,
+    or running past the end, is an end deviation.
+    """
+    t = termination
+    x, y, th = float(pose[0]), float(pose[1]), float(pose[2])
+    goal_point = path.end_point
+    dist_goal = math.hypot(x - float(goal_point[0]), y - float(goal_point[1]))
+    at_goal = dist_goal < t.goal_radius and loc.s >= path.length - t.goal_radius - 1e-9
+    success = at_goal and abs(wrap_scalar(th - path.end_heading)) < t.goal_heading
+    end_deviation = (at_goal and not success) or (loc.beyond_end > 0.0 and not at_goal)
+    return at_goal, success, end_deviation
+
+
+def assess_step(
+    *,
+    pose: FloatArray,
+    loc: Localisation,
+    path: Path,
+    termination: TerminationConfig,
+    progress: float,
+    nearest_centre: float,
+    raise_centre: float,
+    corridor_half_width: float,
+    actuation: bool,
+    human_speed_change: FloatArray,
+    human_heading_change: FloatArray,
+    human_edge_distance: FloatArray,
+) -> tuple[StepFacts, dict[str, bool]]:
+    """The reward facts of a step and its terminal flags (the names of :data:`OUTCOME_PRIORITY`).
+
+    One definition for the simulator and for transitions built from a real robot's ticks.
+
+    Args:
+        pose: robot pose ``(x, y, theta)`` after the step.
+        loc: its localisation on ``path``.
+        path: the path being followed.
+        termination: goal and safety thresholds.
+        progress: arclength progress of the step, metres.
+        nearest_centre: centre distance to the nearest person (``inf`` for nobody).
+        raise_centre: centre distance below which a safety-human raise fires.
+        corridor_half_width: half the corridor's width, metres.
+        actuation: whether the minimal-actuation condition holds.
+        human_speed_change: ``(n,)`` per-person speed change against the counterfactual.
+        human_heading_change: ``(n,)`` per-person heading change.
+        human_edge_distance: ``(n,)`` robot-person edge distance.
+    """
+    human_raise = nearest_centre < raise_centre
+    corridor_raise = loc.distance > corridor_half_width - termination.corridor_raise_margin
+    _, success, end_deviation = goal_flags(pose, loc, path, termination)
+    facts = StepFacts(
+        progress=progress,
+        deviation=loc.distance,
+        heading_error=wrap_scalar(float(pose[2]) - loc.heading),
+        end_deviation=end_deviation,
+        corridor_raise=corridor_raise,
+        actuation=actuation,
+        human_raise=human_raise,
+        human_speed_change=human_speed_change,
+        human_heading_change=human_heading_change,
+        human_edge_distance=human_edge_distance,
+    )
+    flags = {
+        "safety_human": human_raise,
+        "safety_corridor": corridor_raise,
+        "actuation": actuation,
+        "end_deviation": end_deviation,
+        "success": success,
+    }
+    return facts, flags
+
+
+def first_outcome(flags: Mapping[str, object]) -> str | None:
+    """The outcome a step's flags name (:data:`OUTCOME_PRIORITY`), ``None`` while running."""
+    return next((name for name in OUTCOME_PRIORITY if flags[name]), None)

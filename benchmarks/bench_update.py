@@ -9,7 +9,8 @@ One update = target (actor at s', both target critics at s and s'), critic loss 
 actor loss and step, temperature step, Polyak update.  ``--humans full`` is the paper's
 simulator (6 humans, all observed with full histories); ``random`` draws each slot's valid
 length uniformly in 0..H.  Budget: 37,500 data steps x 2 updates in <= 60 min on this 2-core
-machine means an update must take well under 24 ms.
+machine means an update must take under 48 ms less the data step's share (about 3 ms), and
+under 24 ms for the 30-minute aim.
 """
 
 from __future__ import annotations

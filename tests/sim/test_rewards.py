@@ -1,8 +1,17 @@
 import numpy as np
 import pytest
 
-from drmpc.sim.config import RewardConfig
-from drmpc.sim.rewards import REWARD_TERMS, StepFacts, compute_rewards, human_changes
+from drmpc.scenario.path import Path
+from drmpc.sim.config import RewardConfig, TerminationConfig
+from drmpc.sim.rewards import (
+    REWARD_TERMS,
+    StepFacts,
+    assess_step,
+    compute_rewards,
+    first_outcome,
+    goal_flags,
+    human_changes,
+)
 
 
 def facts(**kw):
@@ -93,3 +102,63 @@ def test_human_changes_against_counterfactual():
     assert np.allclose(dv, [0.0, 0.8, 0.0])
     # A standing human has no heading: only the speed change counts.
     assert np.allclose(dth, [0.0, 0.0, np.pi / 2])
+
+
+# ------------------------------------------------------------- step assessment (shared)
+
+LINE = Path([[0.0, 0.0], [10.0, 0.0]])
+TERM = TerminationConfig()  # goal radius 0.3 m, heading 0.5 rad, corridor margin 0.2 m
+
+
+def _goal(x, y, th):
+    pose = np.array([x, y, th])
+    return goal_flags(pose, LINE.localise(pose[:2]), LINE, TERM)
+
+
+def test_goal_flags_success_heading_and_overshoot():
+    assert _goal(9.9, 0.0, 0.0) == (True, True, False)  # 0.1 m from the end, aligned
+    assert _goal(9.9, 0.0, 0.6) == (True, False, True)  # at the goal, heading off by 0.6
+    assert _goal(9.0, 0.0, 0.0) == (False, False, False)  # 1 m short: still running
+    assert _goal(10.5, 0.0, 0.0) == (False, False, True)  # past the end, outside the radius
+
+
+def _assess(pose, nearest=float("inf"), actuation=False):
+    pose = np.array(pose)
+    empty = np.zeros(0)
+    return assess_step(
+        pose=pose,
+        loc=LINE.localise(pose[:2]),
+        path=LINE,
+        termination=TERM,
+        progress=0.25,
+        nearest_centre=nearest,
+        raise_centre=0.82,
+        corridor_half_width=1.6,
+        actuation=actuation,
+        human_speed_change=empty,
+        human_heading_change=empty,
+        human_edge_distance=empty,
+    )
+
+
+def test_assess_step_facts_and_flags():
+    facts_, flags = _assess([5.0, 0.3, 0.1])
+    assert facts_.progress == 0.25
+    assert facts_.deviation == pytest.approx(0.3)
+    assert facts_.heading_error == pytest.approx(0.1)
+    assert not any(flags.values()) and first_outcome(flags) is None
+    # corridor raise at more than 1.6 - 0.2 = 1.4 m from the path
+    assert _assess([5.0, 1.41, 0.0])[1]["safety_corridor"]
+    assert not _assess([5.0, 1.39, 0.0])[1]["safety_corridor"]
+    # human raise strictly below the raise distance
+    assert _assess([5.0, 0.0, 0.0], nearest=0.81)[1]["safety_human"]
+    assert not _assess([5.0, 0.0, 0.0], nearest=0.82)[1]["safety_human"]
+
+
+def test_first_outcome_puts_safety_before_the_goal():
+    _, flags = _assess([9.9, 0.0, 0.0], nearest=0.5)
+    assert flags["success"] and flags["safety_human"]
+    assert first_outcome(flags) == "safety_human"
+    _, flags = _assess([9.9, 0.0, 0.0], actuation=True)
+    assert first_outcome(flags) == "actuation"
+    assert first_outcome(_assess([9.9, 0.0, 0.0])[1]) == "success"

@@ -2,8 +2,9 @@
 
 At batch 1 the eager forward pass is some 1,300 small PyTorch operations, so its time is
 dispatch overhead rather than arithmetic. Inductor fuses them into a few generated C++ kernels:
-the DR-MPC actor's forward at batch 1 goes from 1.84 ms to 0.82 ms on this package's 2-core
-development machine (``benchmarks/bench_controller.py --compile`` has the tick-level figures).
+the DR-MPC actor's forward at batch 1 goes from 1.68 ms to 0.61 ms on one core of this
+package's development machine (``benchmarks/bench_controller.py --compile`` has the
+tick-level figures).
 
 The graph is traced once for the observation layout, over a GRU plan that runs every history
 step (:func:`~drmpc.policy.networks.prepare_inputs` with ``static_plan=True``), so no input of

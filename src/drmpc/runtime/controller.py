@@ -207,8 +207,9 @@ class ControllerConfig:
             loaded; ``None`` leaves torch's setting alone.
         compile: compile the checkpoint actor's deterministic forward pass with
             ``torch.compile`` when the controller is built (:mod:`drmpc.policy.compiled`;
-            ours, False). It halves the actor's share of a tick, costs tens of seconds at
-            construction and needs a C++ compiler. Not with ``explore``.
+            ours, False). It cuts the actor's forward to about a third (1.68 -> 0.61 ms
+            measured), costs tens of seconds at construction and needs a C++ compiler. Not
+            with ``explore``.
     """
 
     pose_timeout: float = 0.5

@@ -68,6 +68,7 @@ from drmpc.sim.rewards import (
     first_outcome,
     goal_flags,
     human_changes,
+    safety_raises,
 )
 
 FloatArray = NDArray[np.float64]
@@ -396,16 +397,18 @@ class TransitionBuilder:
         rel = tick.people[:, 1:3] - tick.pose[:2]
         return np.hypot(rel[:, 0], rel[:, 1])
 
-    def _nearest_centre(self, tick: Tick) -> float:
-        centre = self._centre_distances(tick)
+    @staticmethod
+    def _nearest(centre: FloatArray) -> float:
         return float(centre.min()) if centre.size else float("inf")
 
     def _is_terminal_state(self, tick: Tick) -> bool:
         """Whether a state is still one the simulator's recovery would leave."""
         t = self.termination
         loc = tick.localisation
-        human = self._nearest_centre(tick) < self._raise_centre
-        corridor = loc.distance > 0.5 * tick.corridor_width - t.corridor_raise_margin
+        nearest = self._nearest(self._centre_distances(tick))
+        human, corridor = safety_raises(
+            loc, nearest, self._raise_centre, 0.5 * tick.corridor_width, t
+        )
         at_goal, _, end_deviation = goal_flags(tick.pose, loc, tick.path, t)
         return human or corridor or at_goal or end_deviation
 
@@ -422,6 +425,7 @@ class TransitionBuilder:
             and float(np.abs(tick.past_velocities[:, 0]).sum())
             < self.termination.actuation_threshold
         )
+        centre = self._centre_distances(tick)
         known = np.all(np.isfinite(velocities), axis=1) & np.all(
             np.isfinite(counterfactual), axis=1
         )
@@ -429,14 +433,14 @@ class TransitionBuilder:
             dv = dth = edge = np.zeros(0)
         else:
             dv, dth = human_changes(velocities[known], counterfactual[known])
-            edge = self._centre_distances(tick)[known] - self._collide_centre
+            edge = centre[known] - self._collide_centre
         facts, flags = assess_step(
             pose=tick.pose,
             loc=loc,
             path=tick.path,
             termination=self.termination,
             progress=loc.s - prev.localisation.s,
-            nearest_centre=self._nearest_centre(tick),
+            nearest_centre=self._nearest(centre),
             raise_centre=self._raise_centre,
             corridor_half_width=0.5 * tick.corridor_width,
             actuation=actuation,

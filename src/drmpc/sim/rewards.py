@@ -172,6 +172,23 @@ def goal_flags(
     return at_goal, success, end_deviation
 
 
+def safety_raises(
+    loc: Localisation,
+    nearest_centre: float,
+    raise_centre: float,
+    corridor_half_width: float,
+    termination: TerminationConfig,
+) -> tuple[bool, bool]:
+    """``(human_raise, corridor_raise)``, the two safety raises of a step.
+
+    A human raise: the nearest person's centre closer than ``raise_centre``. A corridor raise:
+    the robot farther from the path than the corridor's half width less its margin.
+    """
+    human_raise = nearest_centre < raise_centre
+    corridor_raise = loc.distance > corridor_half_width - termination.corridor_raise_margin
+    return human_raise, corridor_raise
+
+
 def assess_step(
     *,
     pose: FloatArray,
@@ -205,8 +222,9 @@ def assess_step(
         human_heading_change: ``(n,)`` per-person heading change.
         human_edge_distance: ``(n,)`` robot-person edge distance.
     """
-    human_raise = nearest_centre < raise_centre
-    corridor_raise = loc.distance > corridor_half_width - termination.corridor_raise_margin
+    human_raise, corridor_raise = safety_raises(
+        loc, nearest_centre, raise_centre, corridor_half_width, termination
+    )
     _, success, end_deviation = goal_flags(pose, loc, path, termination)
     facts = StepFacts(
         progress=progress,

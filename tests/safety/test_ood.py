@@ -186,3 +186,37 @@ def test_state_dict_round_trip_gives_identical_answers():
     empty = KNNOODDetector()
     empty.load_state_dict({})
     assert not empty.fitted
+
+
+@pytest.mark.parametrize("n_queries", [1, 50])
+def test_queries_leave_the_learners_thread_count_alone(fitted, n_queries):
+    # faiss and torch share one OpenMP runtime: a query that left its own thread count set
+    # made every later torch operation of a training run single-threaded.
+    import faiss
+    import torch
+
+    det, centre, rng = fitted
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        det.kth_distance(cluster(rng, n_queries, centre))
+        assert torch.get_num_threads() == 2
+        assert faiss.omp_get_max_threads() == 2
+    finally:
+        torch.set_num_threads(before)
+
+
+def test_omp_threads_applies_inside_and_restores_after_an_error():
+    import faiss
+
+    from drmpc.safety.ood import omp_threads
+
+    before = faiss.omp_get_max_threads()
+    faiss.omp_set_num_threads(2)
+    try:
+        with pytest.raises(RuntimeError), omp_threads(1):
+            assert faiss.omp_get_max_threads() == 1
+            raise RuntimeError("search failed")
+        assert faiss.omp_get_max_threads() == 2
+    finally:
+        faiss.omp_set_num_threads(before)

@@ -20,6 +20,8 @@ as ``OODConfig.compare_squared_distance`` for calibration against it.
 from __future__ import annotations
 
 import os
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Literal
 
@@ -224,8 +226,8 @@ class KNNOODDetector:
             return np.zeros(0)
         c = self.config
         threads = c.query_threads if n < _SMALL_QUERY else c.batch_threads
-        faiss.omp_set_num_threads(threads if threads > 0 else _all_cores())
-        d2, _ = self._index.search(q, c.k)
+        with omp_threads(threads if threads > 0 else _all_cores()):
+            d2, _ = self._index.search(q, c.k)
         # The expanded-norm form faiss uses for batches can round slightly below zero.
         kth2 = np.maximum(d2[:, -1].astype(np.float64), 0.0)
         return kth2 if squared else np.sqrt(kth2)
@@ -245,6 +247,26 @@ class KNNOODDetector:
         if self.config.compare_squared_distance:
             return np.asarray(self.kth_distance(queries, squared=True) <= t)
         return np.asarray(self.kth_distance(queries) <= t)
+
+
+@contextmanager
+def omp_threads(threads: int) -> Iterator[None]:
+    """Run a block with ``threads`` OpenMP threads, then restore the previous count.
+
+    faiss and torch share one OpenMP runtime, and ``omp_set_num_threads`` sets the calling
+    thread's count for every later parallel region: left set, a single-threaded K-NN query
+    would silently make every later torch operation of the learner single-threaded too.
+
+    Args:
+        threads: OpenMP threads for the block (at least 1).
+
+    """
+    previous = faiss.omp_get_max_threads()
+    faiss.omp_set_num_threads(threads)
+    try:
+        yield
+    finally:
+        faiss.omp_set_num_threads(previous)
 
 
 def _all_cores() -> int:

@@ -19,7 +19,6 @@ as ``OODConfig.compare_squared_distance`` for calibration against it.
 
 from __future__ import annotations
 
-import os
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -60,7 +59,8 @@ class OODConfig:
             Off: like is compared with like.
         query_threads: faiss OpenMP threads for fewer than 20 queries (1: a single query
             cannot use more, and spare threads would only contend with the learner).
-        batch_threads: faiss OpenMP threads for larger batches (0: all cores).
+        batch_threads: faiss OpenMP threads for larger batches (0: the process's current
+            OpenMP count, which is every core unless a grid worker or the user limited it).
 
     """
 
@@ -226,7 +226,7 @@ class KNNOODDetector:
             return np.zeros(0)
         c = self.config
         threads = c.query_threads if n < _SMALL_QUERY else c.batch_threads
-        with omp_threads(threads if threads > 0 else _all_cores()):
+        with omp_threads(threads if threads > 0 else faiss.omp_get_max_threads()):
             d2, _ = self._index.search(q, c.k)
         # The expanded-norm form faiss uses for batches can round slightly below zero.
         kth2 = np.maximum(d2[:, -1].astype(np.float64), 0.0)
@@ -267,10 +267,3 @@ def omp_threads(threads: int) -> Iterator[None]:
         yield
     finally:
         faiss.omp_set_num_threads(previous)
-
-
-def _all_cores() -> int:
-    # The affinity mask, not os.cpu_count(): containers and taskset limit the usable cores.
-    if hasattr(os, "sched_getaffinity"):
-        return len(os.sched_getaffinity(0))
-    return os.cpu_count() or 1

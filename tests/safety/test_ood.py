@@ -188,22 +188,33 @@ def test_state_dict_round_trip_gives_identical_answers():
     assert not empty.fitted
 
 
-@pytest.mark.parametrize("n_queries", [1, 50])
-def test_queries_leave_the_learners_thread_count_alone(fitted, n_queries):
-    # faiss and torch share one OpenMP runtime: a query that left its own thread count set
-    # made every later torch operation of a training run single-threaded.
-    import faiss
-    import torch
+_THREADS_SCRIPT = """
+import numpy as np
+import torch  # first, as in the trainer: faiss's OpenMP calls then reach torch's pool
 
-    det, centre, rng = fitted
-    before = torch.get_num_threads()
-    torch.set_num_threads(2)
-    try:
-        det.kth_distance(cluster(rng, n_queries, centre))
-        assert torch.get_num_threads() == 2
-        assert faiss.omp_get_max_threads() == 2
-    finally:
-        torch.set_num_threads(before)
+from drmpc.safety.ood import KNNOODDetector, OODConfig
+
+rng = np.random.default_rng(0)
+s = rng.normal(size=(500, 64)).astype(np.float32)
+det = KNNOODDetector(OODConfig(k=20))
+det.fit(s, s + 0.01)
+torch.set_num_threads(2)
+# The learner's pool is up before the first query (torch sets its threads lazily).
+assert torch.get_num_threads() == 2
+det.kth_distance(s[:{n}])
+print(torch.get_num_threads())
+"""
+
+
+@pytest.mark.parametrize("n_queries", [1, 50])
+def test_queries_leave_the_learners_thread_count_alone(n_queries):
+    # A query that left its own OpenMP count set made every later torch operation of a
+    # DR-MPC w/ OOD training run single-threaded.
+    script = _THREADS_SCRIPT.format(n=n_queries)
+    out = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, check=True
+    ).stdout
+    assert out.strip() == "2"
 
 
 def test_omp_threads_applies_inside_and_restores_after_an_error():

@@ -253,9 +253,10 @@ class KNNOODDetector:
 def omp_threads(threads: int) -> Iterator[None]:
     """Run a block with ``threads`` OpenMP threads, then restore the previous count.
 
-    faiss and torch share one OpenMP runtime, and ``omp_set_num_threads`` sets the calling
-    thread's count for every later parallel region: left set, a single-threaded K-NN query
-    would silently make every later torch operation of the learner single-threaded too.
+    faiss and torch share one OpenMP runtime when torch is imported first (the trainer's
+    order), and ``omp_set_num_threads`` sets the calling thread's count for every later
+    parallel region: left set, a single-threaded K-NN query would silently make every later
+    torch operation of the learner single-threaded too.
 
     Args:
         threads: OpenMP threads for the block (at least 1).

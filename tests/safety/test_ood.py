@@ -198,23 +198,26 @@ rng = np.random.default_rng(0)
 s = rng.normal(size=(500, 64)).astype(np.float32)
 det = KNNOODDetector(OODConfig(k=20))
 det.fit(s, s + 0.01)
-torch.set_num_threads(2)
+torch.set_num_threads({threads})
 # The learner's pool is up before the first query (torch sets its threads lazily).
-assert torch.get_num_threads() == 2
+assert torch.get_num_threads() == {threads}
 det.kth_distance(s[:{n}])
 print(torch.get_num_threads())
 """
 
 
-@pytest.mark.parametrize("n_queries", [1, 50])
-def test_queries_leave_the_learners_thread_count_alone(n_queries):
+# A single query runs on 1 thread and a batch on the process's count: each must leave a
+# learner's count as it found it (2 threads below a single query, 1 below a batch, which
+# used to switch a 1-thread grid worker to every core).
+@pytest.mark.parametrize(("n_queries", "threads"), [(1, 2), (50, 1)])
+def test_queries_leave_the_learners_thread_count_alone(n_queries, threads):
     # A query that left its own OpenMP count set made every later torch operation of a
     # DR-MPC w/ OOD training run single-threaded.
-    script = _THREADS_SCRIPT.format(n=n_queries)
+    script = _THREADS_SCRIPT.format(n=n_queries, threads=threads)
     out = subprocess.run(
         [sys.executable, "-c", script], capture_output=True, text=True, check=True
     ).stdout
-    assert out.strip() == "2"
+    assert out.strip() == str(threads)
 
 
 def test_omp_threads_applies_inside_and_restores_after_an_error():

@@ -301,6 +301,8 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
     rows = _comma_list(args.models, "--models")
     specs, baselines = table_grid(args.table, seeds, args.steps, rows)
     out = Path(args.out or f"results/{args.table}")
+    if args.status:
+        return _print_grid_status(args.table, specs, baselines, out, args.episodes)
     t0 = time.perf_counter()
     result = run_grid(
         specs,
@@ -327,6 +329,45 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
         )
     print(files.text, end="")
     return 1 if result.failed else 0
+
+
+def _print_grid_status(
+    table: str, specs: Sequence[Any], baselines: Sequence[str], out: Path, episodes: int
+) -> int:
+    from drmpc.experiments.grid import grid_status
+    from drmpc.experiments.tables import format_duration
+
+    rows = grid_status(specs, out, eval_episodes=episodes, baselines=baselines)
+    complete = sum(r.state == "complete" for r in rows)
+    spent = sum(r.train_seconds for r in rows)
+    left = [r.remaining_seconds for r in rows if r.state != "complete"]
+    if any(v is None for v in left):
+        eta = "time left unknown (no run has a recorded pace yet)"
+    else:
+        eta = f"about {format_duration(sum(v or 0.0 for v in left))} of training left"
+    print(
+        f"{table} in {out}: {complete} of {len(rows)} complete; "
+        f"{format_duration(spent)} of training so far, {eta} "
+        "(at each run's recorded pace, one run after another)"
+    )
+    print(
+        f"{'run':<24} {'state':<12} {'saved step':>12} {'logged':>7} {'training':>9} "
+        f"{'left':>9} {'SR':>5}"
+    )
+    for r in rows:
+        step = f"{r.step}/{r.steps}" if r.steps else ""
+        logged = str(r.logged_step) if r.logged_step else ""
+        spent_r = format_duration(r.train_seconds) if r.train_seconds else ""
+        left_r = "" if r.remaining_seconds is None else format_duration(r.remaining_seconds)
+        if r.state == "complete" or not r.steps:
+            left_r = ""
+        sr = "" if r.sr is None else f"{r.sr:.2f}"
+        print(
+            f"{r.run_id:<24} {r.state:<12} {step:>12} {logged:>7} {spent_r:>9} {left_r:>9} {sr:>5}"
+        )
+        if r.detail:
+            print(f"    {r.detail}")
+    return 0
 
 
 def build_parser(with_train_options: bool = True) -> argparse.ArgumentParser:
@@ -459,6 +500,12 @@ def build_parser(with_train_options: bool = True) -> argparse.ArgumentParser:
         type=int,
         default=1,
         help="CPUs (and torch threads) each Ray task reserves (default 1)",
+    )
+    ex.add_argument(
+        "--status",
+        action="store_true",
+        help="train nothing: print each run's state (complete, resumable at step N, ...), "
+        "the training time spent and an estimate of the time left, and exit",
     )
     ex.set_defaults(func=_cmd_experiment)
 

@@ -1,4 +1,5 @@
 import json
+import re
 import shutil
 import sys
 
@@ -9,6 +10,7 @@ from drmpc.config_io import to_dict
 from drmpc.experiments.grid import (
     ABLATIONS,
     RunSpec,
+    grid_status,
     run_grid,
     spec_config,
     table1_grid,
@@ -323,3 +325,79 @@ def test_a_grid_json_of_another_evaluation_is_replaced_and_said_so(tmp_path, cap
     run_grid([], tmp_path, workers=0, name="table1", eval_episodes=2)
     assert "listed a grid of another name, evaluation or base overrides" in capsys.readouterr().err
     assert json.loads((tmp_path / "grid.json").read_text())["runs"] == []
+
+
+def test_status_of_a_complete_grid_reads_each_runs_evaluation(table1):
+    root, _ = table1
+    rows = grid_status(
+        table1_grid(1, STEPS), root, eval_episodes=2, baselines=("orca",), base_overrides=FAST
+    )
+    assert [r.run_id for r in rows] == [
+        "orca", "drl-seed0", "residual-drl-seed0", "dr-mpc-seed0", "dr-mpc-ood-seed0",
+    ]  # fmt: skip
+    assert {r.state for r in rows} == {"complete"}
+    for r in rows[1:]:
+        ev = json.loads((root / "runs" / r.run_id / "eval.json").read_text())
+        assert r.sr == ev["sr"] and r.step == STEPS and r.remaining_seconds == 0.0
+        assert r.train_seconds > 0
+    # Another evaluation (more episodes) is not this grid's: every run must be evaluated again.
+    other = grid_status(table1_grid(1, STEPS), root, eval_episodes=3, base_overrides=FAST)
+    assert {r.state for r in other} == {"to evaluate"}
+
+
+def test_status_reports_each_state_and_estimates_the_time_left(tmp_path, capsys):
+    good = RunSpec("base", "dr-mpc", 0, STEPS)
+    started = RunSpec("base", "dr-mpc", 1, STEPS)
+    fresh = RunSpec("base", "dr-mpc", 2, STEPS)
+    clash = RunSpec("base", "dr-mpc", 3, STEPS)
+    broken = RunSpec("broken", "dr-mpc", 0, STEPS)
+    runs = tmp_path / "runs"
+
+    def kill(step, metrics):
+        if step == 30:  # after the checkpoint at 20
+            raise KilledError
+
+    with pytest.raises(KilledError):
+        Trainer(spec_config(good, FAST), runs / good.run_id, progress=False).run(on_step=kill)
+    (runs / good.run_id / "timing.json").write_text('{"train_seconds": 6.0, "step": 30}')
+    (runs / started.run_id).mkdir()
+    (runs / started.run_id / "timing.json").write_text('{"train_seconds": 1.0, "step": 10}')
+    # A folder holding seed 0's run under seed 3's name: resuming it would mix it in.
+    shutil.copytree(runs / good.run_id, runs / clash.run_id)
+    (runs / broken.run_id).mkdir()
+    (runs / broken.run_id / "error.txt").write_text("ScenarioError: no such path\ntraceback\n")
+    before = sorted((p, p.stat().st_mtime_ns) for p in tmp_path.rglob("*"))
+
+    rows = grid_status(
+        [good, started, fresh, clash, broken], tmp_path, baselines=("orca",), base_overrides=FAST
+    )
+    by_id = {r.run_id: r for r in rows}
+    assert by_id["orca"].state == "not started"
+    g = by_id["base-seed0"]
+    assert (g.state, g.step, g.logged_step) == ("resumable", 20, 30)
+    assert g.remaining_seconds == pytest.approx((STEPS - 20) * 6.0 / 30)
+    s = by_id["base-seed1"]
+    assert (s.state, s.step, s.logged_step) == ("started", 0, 10)
+    assert s.remaining_seconds == pytest.approx(STEPS * 0.1)
+    # No pace of its own: the median of the others' (0.1 and 0.2 s/step; the upper one).
+    f = by_id["base-seed2"]
+    assert (f.state, f.train_seconds) == ("not started", 0.0)
+    assert f.remaining_seconds == pytest.approx(STEPS * 0.2)
+    c = by_id["base-seed3"]
+    assert c.state == "conflict" and "train.seed: 0 there, 3 here" in c.detail
+    b = by_id["broken-seed0"]
+    assert (b.state, b.detail) == ("failed", "ScenarioError: no such path")
+    assert sorted((p, p.stat().st_mtime_ns) for p in tmp_path.rglob("*")) == before
+
+    # The CLI with its default config: the killed FAST run is a conflict there, the rest
+    # reads the same; nothing is trained or written.
+    argv = ["experiment", "table2", "--models", "base", "--seed-list", "1,2", "--steps",
+            str(STEPS), "--out", str(tmp_path), "--status"]  # fmt: skip
+    assert main(argv) == 0
+    out = capsys.readouterr().out
+    assert out.startswith(f"table2 in {tmp_path}: 0 of 2 complete; 1 s of training so far")
+    # Only seed 1 has a pace in this grid (0.1 s/step), so seed 2 is estimated at it.
+    assert "about 8 s of training left" in out
+    assert re.search(r"base-seed1 +started +0/40 +10 +1 s +4 s", out)
+    assert re.search(r"base-seed2 +not started +0/40 +4 s", out)
+    assert sorted((p, p.stat().st_mtime_ns) for p in tmp_path.rglob("*")) == before

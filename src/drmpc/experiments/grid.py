@@ -643,6 +643,133 @@ def run_grid(
     )
 
 
+@dataclass(frozen=True)
+class RunStatus:
+    """Where one run (or baseline) of a grid stands, read from its folder without changing it.
+
+    Attributes:
+        run_id: ``<name>-seed<k>`` for runs, the policy name for baselines.
+        state: ``complete`` (trained and evaluated for this grid), ``to evaluate`` (trained,
+            no matching evaluation), ``resumable`` (a checkpoint to continue from),
+            ``started`` (training time recorded but no checkpoint yet: running now, or
+            killed before its first checkpoint), ``not started``, ``failed`` (its last
+            attempt raised; ``detail`` says how) or
+            ``conflict`` (the folder holds a run of another config; ``detail`` names the
+            field).
+        step: data steps safely done (the checkpoint's step; ``steps`` once trained).
+        logged_step: the last step in ``timing.json`` (ahead of ``step`` while a run is
+            training, or where a killed session stopped).
+        steps: the run's data budget (0 for baselines).
+        train_seconds: training wall time spent so far, killed sessions included.
+        remaining_seconds: estimated training time left, at this run's own pace so far or,
+            before it has one, at the median pace of the grid's other runs; ``None`` when
+            nothing is known.
+        sr: the evaluation's success rate, when evaluated.
+        detail: the error or conflict, one line.
+    """
+
+    run_id: str
+    state: str
+    step: int
+    logged_step: int
+    steps: int
+    train_seconds: float
+    remaining_seconds: float | None
+    sr: float | None = None
+    detail: str = ""
+
+
+def _checkpoint_step(path: Path) -> int:
+    import torch
+
+    # mmap: the step is read without loading the replay buffer (tens of MB).
+    try:
+        data = torch.load(path, map_location="cpu", weights_only=True, mmap=True)
+        return int(data["step"])
+    except Exception:  # unreadable: resuming would fail and say why, status just shows 0
+        return 0
+
+
+def grid_status(
+    specs: Sequence[RunSpec],
+    root: str | Path,
+    *,
+    eval_episodes: int = 100,
+    eval_scenario: str = "paper",
+    eval_seed: int = 0,
+    baselines: Sequence[str] = (),
+    base_overrides: Mapping[str, Any] | None = None,
+) -> list[RunStatus]:
+    """What :func:`run_grid` with the same arguments would find, and how long the rest takes.
+
+    Reads only (``config.json``, ``timing.json``, ``eval.json``, ``error.txt`` and the
+    checkpoint's step), so it is safe beside a running grid.
+
+    Args:
+        specs: the runs.
+        root: the grid's folder.
+        eval_episodes: as for :func:`run_grid`.
+        eval_scenario: as for :func:`run_grid`.
+        eval_seed: as for :func:`run_grid`.
+        baselines: as for :func:`run_grid`.
+        base_overrides: as for :func:`run_grid`.
+
+    Returns:
+        One status per baseline, then per run, in grid order.
+    """
+    root = Path(root)
+    meta = {"scenario": eval_scenario, "episodes": eval_episodes, "seed": eval_seed}
+    out: list[RunStatus] = []
+    for b in baselines:
+        path = root / "baselines" / b
+        done = _eval_matches(path, meta)
+        sr = (_read_json(path / EVAL_FILE) or {}).get("sr") if done else None
+        out.append(RunStatus(b, "complete" if done else "not started", 0, 0, 0, 0.0, None, sr))
+    raw: list[tuple[RunSpec, str, int, int, float, float | None, str]] = []
+    for spec in specs:
+        path = root / "runs" / spec.run_id
+        timing = _read_json(path / TIMING_FILE) or {}
+        seconds = float(timing.get("train_seconds", 0.0))
+        timed_steps = int(timing.get("step", 0))
+        pace = seconds / timed_steps if timed_steps > 0 and seconds > 0 else None
+        try:
+            job, _ = _plan_run(spec, root, base_overrides, meta, verbose=False)
+        except ValueError as exc:
+            raw.append((spec, "conflict", 0, timed_steps, seconds, pace, _one_line(exc)))
+            continue
+        action = "skipped" if job is None else job.action
+        error = path / ERROR_FILE
+        detail = error.read_text().splitlines()[0] if error.is_file() else ""
+        if action in ("skipped", "evaluate"):
+            step = spec.steps
+        elif action == "resume":
+            step = _checkpoint_step(path / "checkpoint.pt")
+        else:
+            step = 0
+        state = {
+            "skipped": "complete",
+            "evaluate": "to evaluate",
+            "resume": "resumable",
+            "fresh": "started" if timed_steps > 0 else "not started",
+        }[action]
+        if detail and state != "complete":
+            state = "failed"
+        raw.append((spec, state, step, timed_steps, seconds, pace, detail))
+    paces = sorted(p for *_, p, _ in raw if p is not None)
+    typical = paces[len(paces) // 2] if paces else None
+    for spec, state, step, logged, seconds, pace, detail in raw:
+        left = spec.steps - step
+        rate = pace if pace is not None else typical
+        remaining = 0.0 if left <= 0 else (None if rate is None else left * rate)
+        sr = None
+        if state == "complete":
+            sr = (_read_json(root / "runs" / spec.run_id / EVAL_FILE) or {}).get("sr")
+        out.append(
+            RunStatus(spec.run_id, state, step, logged, spec.steps, seconds, remaining, sr, detail)
+        )
+    return out
+
+
 def _run_pool(jobs: list[_Job], workers: int, record: Callable[[RunResult], None]) -> None:
     import multiprocessing
     from concurrent.futures import Future, ProcessPoolExecutor, as_completed

@@ -362,9 +362,8 @@ def _print_grid_status(
         if r.state == "complete" or not r.steps:
             left_r = ""
         sr = "" if r.sr is None else f"{r.sr:.2f}"
-        print(
-            f"{r.run_id:<24} {r.state:<12} {step:>12} {logged:>7} {spent_r:>9} {left_r:>9} {sr:>5}"
-        )
+        line = f"{r.run_id:<24} {r.state:<12} {step:>12} {logged:>7} {spent_r:>9} {left_r:>9}"
+        print(f"{line} {sr:>5}".rstrip())
         if r.detail:
             print(f"    {r.detail}")
     return 0

@@ -3,7 +3,7 @@
 Usage::
 
     .venv/bin/python benchmarks/bench_update.py [--threads 1 2] [--repeats 30] [--profile]
-        [--humans full|random] [--batch 200]
+        [--humans full|random] [--batch 200] [--dtype float32|bfloat16] [--overlap]
 
 One update = target (actor at s', both target critics at s and s'), critic loss and step,
 actor loss and step, temperature step, Polyak update.  ``--humans full`` is the paper's
@@ -11,20 +11,34 @@ simulator (6 humans, all observed with full histories); ``random`` draws each sl
 length uniformly in 0..H.  Budget: 37,500 data steps x 2 updates in <= 60 min on this 2-core
 machine means an update must take under 48 ms less the data step's share (about 3 ms), and
 under 24 ms for the 30-minute aim.
+
+Two ideas this benchmark measures and the package does not use: ``--dtype bfloat16`` runs
+networks, optimisers and batches in bfloat16 (this CPU has AMX-BF16 tiles; a lone 1200x72 by
+72x192 product is 2.8 times faster in bfloat16), and ``--overlap`` times the target pass
+(no gradient) and the critic and actor forward and backward passes one after the other on
+all threads, against the two run at once in two Python threads of one torch thread each.
 """
 
 from __future__ import annotations
 
 import argparse
 import statistics
+import threading
 import time
 from collections import defaultdict
+from typing import Any
 
 import numpy as np
 import torch
 
-from drmpc.policy.networks import DRMPCActor, DRMPCCritic, obs_to_tensors
-from drmpc.rl.buffer import ReplayBuffer, batch_to_torch, synthetic_observations
+from drmpc.policy.networks import (
+    DRMPCActor,
+    DRMPCCritic,
+    cat_inputs,
+    obs_to_tensors,
+    prepare_inputs,
+)
+from drmpc.rl.buffer import ReplayBuffer, TorchBatch, batch_to_torch, synthetic_observations
 from drmpc.rl.dsac import DSACConfig, DSACLearner
 from drmpc.sim.config import ObservationConfig
 
@@ -77,6 +91,53 @@ def time_updates(learner: DSACLearner, batches: list, repeats: int) -> list[floa
 def time_act(actor: DRMPCActor, single: dict) -> list[float]:
     g = torch.Generator().manual_seed(0)
     return timed(lambda: actor.act(single, exploration_std=0.15, generator=g), 200)
+
+
+def _cast_batch(batch: TorchBatch, dtype: torch.dtype) -> TorchBatch:
+    def cast(x: Any) -> Any:
+        if isinstance(x, dict):
+            return {k: cast(v) for k, v in x.items()}
+        return x.to(dtype) if torch.is_floating_point(x) else x
+
+    return type(batch)(*(cast(getattr(batch, f)) for f in batch._fields))
+
+
+def time_overlap(learner: DSACLearner, batch: TorchBatch, threads: int, repeats: int) -> None:
+    """Target pass and critic + actor passes: in sequence on ``threads``, then concurrently."""
+    s, s_next = prepare_inputs(batch.obs), prepare_inputs(batch.next_obs)
+    gen_a, gen_b = torch.Generator().manual_seed(1), torch.Generator().manual_seed(2)
+    b = s.batch_size
+
+    def target() -> None:
+        with torch.no_grad():
+            nxt = learner.actor(s_next, exploration_std=0.1, generator=gen_a)
+            enc = learner.target_critics.encode(cat_inputs(s, s_next))
+            learner.target_critics.q_values(enc[:, b:], nxt.actions)
+
+    def losses() -> None:
+        enc = learner.critics.encode(s)
+        q = learner.critics.q_values(enc, batch.executed_action[:, None])
+        out = learner.actor(s, exploration_std=0.1, generator=gen_b)
+        q_cells = learner.critics.q_values(enc.detach(), out.actions)
+        (q.sum() + q_cells.sum()).backward()
+
+    def both() -> None:
+        worker = threading.Thread(target=target)
+        worker.start()
+        losses()
+        worker.join()
+
+    torch.set_num_threads(threads)
+    t_target = statistics.median(timed(target, repeats))
+    t_losses = statistics.median(timed(losses, repeats))
+    torch.set_num_threads(1)
+    t_both = statistics.median(timed(both, repeats))
+    torch.set_num_threads(threads)
+    print(
+        f"overlap: target {t_target:.1f} + critic/actor passes {t_losses:.1f} = "
+        f"{t_target + t_losses:.1f} ms in sequence on {threads} threads; "
+        f"{t_both:.1f} ms at once (two Python threads, one torch thread each)"
+    )
 
 
 def profile(learner: DSACLearner, batches: list, rows: int = 25) -> None:
@@ -144,19 +205,27 @@ def main() -> None:
     parser.add_argument("--batch", type=int, default=200)
     parser.add_argument("--humans", choices=("full", "random"), default="full")
     parser.add_argument("--profile", action="store_true")
+    parser.add_argument("--dtype", choices=("float32", "bfloat16"), default="float32")
+    parser.add_argument("--overlap", action="store_true")
     args = parser.parse_args()
+    dtype = getattr(torch, args.dtype)
 
     torch.manual_seed(0)
     obs = ObservationConfig()
     buf = make_buffer(obs, 2000, args.humans, seed=0)
     rng = np.random.default_rng(1)
-    batches = [batch_to_torch(buf.sample(args.batch, rng)) for _ in range(8)]
+    batches = [_cast_batch(batch_to_torch(buf.sample(args.batch, rng)), dtype) for _ in range(8)]
     single = obs_to_tensors({k: v[:1] for k, v in buf.obs.items()}, "cpu")
+    single = {k: v.to(dtype) if torch.is_floating_point(v) else v for k, v in single.items()}
 
-    print(f"torch {torch.__version__}, batch {args.batch}, humans {args.humans}")
+    print(f"torch {torch.__version__}, batch {args.batch}, humans {args.humans}, {args.dtype}")
     for threads in args.threads:
         torch.set_num_threads(threads)
-        learner = DSACLearner(DRMPCActor(obs), DRMPCCritic(obs), DSACConfig())
+        actor, critic = DRMPCActor(obs).to(dtype), DRMPCCritic(obs).to(dtype)
+        learner = DSACLearner(actor, critic, DSACConfig())
+        if args.overlap:
+            time_overlap(learner, batches[0], threads, args.repeats)
+            continue
         upd = time_updates(learner, batches, args.repeats)
         act = time_act(learner.actor, single)
         med = statistics.median(upd)

@@ -23,6 +23,8 @@ import statistics
 import sys
 from pathlib import Path
 
+from drmpc.rl.io import read_metrics
+
 
 def _span(text: str) -> tuple[int, int]:
     lo, sep, hi = text.partition(":")
@@ -40,15 +42,16 @@ def window_ms(run: Path) -> list[tuple[int, float]]:
     path = run / "metrics.jsonl"
     if not path.is_file():
         raise FileNotFoundError(f"{run}: no metrics.jsonl")
+    try:
+        rows = read_metrics(path)
+    except ValueError as err:
+        raise ValueError(f"{path}: not JSON lines ({err})") from err
     out = []
-    for n, line in enumerate(path.read_text().splitlines(), 1):
-        if not line.strip():
-            continue
+    for n, row in enumerate(rows, 1):
         try:
-            row = json.loads(line)
             out.append((int(row["step"]), float(row["time/env_ms"]) + float(row["time/update_ms"])))
         except (ValueError, KeyError, TypeError) as err:
-            raise ValueError(f"{path}, line {n}: not a metrics row with timings ({err})") from err
+            raise ValueError(f"{path}, record {n}: not a metrics row with timings ({err})") from err
     return out
 
 

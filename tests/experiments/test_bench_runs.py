@@ -40,4 +40,4 @@ def test_a_row_without_timings_is_named(tmp_path, capsys):
     (bad / "metrics.jsonl").write_text('{"step": 250, "time/env_ms": 1.0}\n')
     assert _main()([str(bad)]) == 2
     err = capsys.readouterr().err
-    assert "metrics.jsonl, line 1" in err and "time/update_ms" in err
+    assert "metrics.jsonl, record 1" in err and "time/update_ms" in err

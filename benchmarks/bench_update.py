@@ -13,10 +13,10 @@ machine means an update must take under 48 ms less the data step's share (about 
 under 24 ms for the 30-minute aim.
 
 Two ideas this benchmark measures and the package does not use: ``--dtype bfloat16`` runs
-networks, optimisers and batches in bfloat16 (this CPU has AMX-BF16 tiles; a lone 1200x72 by
-72x192 product is 2.8 times faster in bfloat16), and ``--overlap`` times the target pass
-(no gradient) and the critic and actor forward and backward passes one after the other on
-all threads, against the two run at once in two Python threads of one torch thread each.
+networks, optimisers and batches in bfloat16 (this CPU has AMX-BF16 tiles), and
+``--overlap`` times the target pass (no gradient) and the critic and actor forward and
+backward passes one after the other on all threads, against the two run at once in two
+Python threads of one torch thread each.
 """
 
 from __future__ import annotations

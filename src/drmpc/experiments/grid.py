@@ -399,6 +399,11 @@ def _read_json(path: Path) -> dict[str, Any] | None:
     return data if isinstance(data, dict) else None
 
 
+def _eval_meta(scenario: str, episodes: int, seed: int) -> dict[str, Any]:
+    """What an ``eval.json`` must record to count as this grid's evaluation."""
+    return {"scenario": scenario, "episodes": episodes, "seed": seed}
+
+
 def _eval_matches(path: Path, meta: Mapping[str, Any]) -> bool:
     data = _read_json(path / EVAL_FILE)
     if data is None:
@@ -570,7 +575,7 @@ def run_grid(
     if dupes:
         raise ValueError(f"the grid has the run {dupes[0]} twice")
     root = Path(root)
-    eval_meta = {"scenario": eval_scenario, "episodes": eval_episodes, "seed": eval_seed}
+    eval_meta = _eval_meta(eval_scenario, eval_episodes, eval_seed)
     say: Callable[[str], None] = (
         (lambda m: print(m, file=sys.stderr, flush=True)) if verbose else (lambda m: None)
     )
@@ -718,7 +723,7 @@ def grid_status(
         One status per baseline, then per run, in grid order.
     """
     root = Path(root)
-    meta = {"scenario": eval_scenario, "episodes": eval_episodes, "seed": eval_seed}
+    meta = _eval_meta(eval_scenario, eval_episodes, eval_seed)
     out: list[RunStatus] = []
     for b in baselines:
         path = root / "baselines" / b

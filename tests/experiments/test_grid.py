@@ -138,6 +138,14 @@ def test_tiny_table1_grid_end_to_end(table1):
     for label in ("ORCA", "DRL", "Residual DRL", "DR-MPC", "DR-MPC w/ OOD"):
         assert f"| {label} |" in md
     assert "| Model | SR ↑ | EDR ↓ | SHRR ↓ | SCRR ↓ | ATR ↓ | NNT ↓ | Runs |" in md
+    returns = md.split("**Training return**")[1]
+    for label in ("DRL", "Residual DRL", "DR-MPC", "DR-MPC w/ OOD"):
+        assert f"| {label} |" in returns
+    assert "| ORCA |" not in returns  # baselines do not train
+    rows = {r["name"]: r for r in json.loads(files.json.read_text())["rows"]}
+    assert rows["orca"]["training_return"] is None
+    tr = rows["dr-mpc"]["training_return"]["runs"]["dr-mpc-seed0"]
+    assert tr["steps"] == STEPS and tr["episodes"] >= tr["failed"] >= 0
     assert "±" not in md.split("\n\n")[1]  # one seed: values alone
     assert files.train_seconds > 0
     lines = files.csv.read_text().splitlines()

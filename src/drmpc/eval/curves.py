@@ -4,6 +4,9 @@ Each run's ``metrics.jsonl`` holds rolling 500-step windows every 250 steps. The
 per model (runs of the same model are averaged, with a band of one standard deviation across
 seeds): the reward collected per window, the outcome rates of the episodes that ended in the
 window, and, where logged, the in-distribution fraction, mean alpha and beta.
+:func:`training_return` sums the same windows into the return of the first N data steps: the
+paper's claims that DR-MPC starts at MPC-level return and that the OOD pipeline raises the
+early return (Section VI) are about it.
 """
 
 from __future__ import annotations
@@ -16,9 +19,11 @@ from pathlib import Path
 
 import numpy as np
 
-from drmpc.rl.io import read_metrics
-
 RATE_KEYS = ("success", "safety_human", "safety_corridor", "actuation", "end_deviation")
+OUTCOME_KEYS = (*RATE_KEYS, "timeout")
+
+EARLY_SPANS = (5_000, 10_000)
+"""Data steps of the early-return columns: 1/7.5 and 1/3.75 of the paper's 37,500."""
 
 
 def load_run(run_dir: str | Path) -> tuple[str, dict[str, np.ndarray]]:
@@ -27,13 +32,15 @@ def load_run(run_dir: str | Path) -> tuple[str, dict[str, np.ndarray]]:
     cfg_file = run / "config.json"
     if not cfg_file.is_file():
         raise FileNotFoundError(f"{run} is not a training run folder (no config.json)")
+    from drmpc.rl.io import read_metrics  # imports torch; table writing should not
+
     model = json.loads(cfg_file.read_text())["train"]["model"]
     rows = read_metrics(run / "metrics.jsonl")
     if not rows:
         raise ValueError(f"{run}/metrics.jsonl has no records yet")
     keys = sorted({k for r in rows for k in r})
     data = {k: np.array([r.get(k, np.nan) for r in rows], dtype=np.float64) for k in keys}
-    ended = sum(data.get(f"outcomes/{o}", 0.0) for o in (*RATE_KEYS, "timeout"))
+    ended = sum(data.get(f"outcomes/{o}", 0.0) for o in OUTCOME_KEYS)
     for o in RATE_KEYS:
         with np.errstate(invalid="ignore", divide="ignore"):
             data[f"rate/{o}"] = np.where(ended > 0, data[f"outcomes/{o}"] / ended, np.nan)
@@ -90,4 +97,55 @@ def plot_training_curves(run_dirs: Sequence[str | Path], out: str | Path) -> Pat
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=110)
     plt.close(fig)
+    return out
+
+
+def training_return(
+    run_dir: str | Path, spans: Sequence[int] = EARLY_SPANS
+) -> dict[str, float | int]:
+    """The reward a run collected while training, over its first data steps and in all.
+
+    Sums the run's non-overlapping windows: the records at multiples of ``train.window`` in
+    ``metrics.jsonl`` (every other record with the default 250-step logging of 500-step
+    windows).
+
+    Args:
+        run_dir: a training run's folder.
+        spans: first-N-steps sums to report; a span is left out when it is not a multiple of
+            the window or the run has not got that far.
+
+    Returns:
+        ``reward_first_<N>`` for each span reached, ``reward_all`` and ``steps`` (the steps
+        the windows cover), ``episodes`` (ended during training) and ``failed`` (of them,
+        every outcome but success, timeouts included).
+
+    Raises:
+        FileNotFoundError: ``run_dir`` is not a run folder.
+        ValueError: the log has no complete window, or one is missing (the step is named).
+    """
+    run = Path(run_dir)
+    cfg_file = run / "config.json"
+    if not cfg_file.is_file():
+        raise FileNotFoundError(f"{run} is not a training run folder (no config.json)")
+    from drmpc.rl.io import read_metrics
+
+    window = int(json.loads(cfg_file.read_text())["train"].get("window", 500))
+    by_step = {int(r["step"]): r for r in read_metrics(run / "metrics.jsonl")}
+    ends = sorted(s for s in by_step if s % window == 0)
+    if not ends:
+        raise ValueError(f"{run}/metrics.jsonl has no complete {window}-step window yet")
+    for i, end in enumerate(ends, start=1):
+        if end != i * window:
+            raise ValueError(f"{run}/metrics.jsonl lacks the window ending at step {i * window}")
+    rewards = np.cumsum([by_step[e]["rollout/reward_sum"] for e in ends])
+    out: dict[str, float | int] = {}
+    for span in spans:
+        if span % window == 0 and span <= ends[-1]:
+            out[f"reward_first_{span}"] = float(rewards[span // window - 1])
+    out["reward_all"] = float(rewards[-1])
+    out["steps"] = ends[-1]
+    out["episodes"] = int(
+        sum(by_step[e].get(f"outcomes/{o}", 0) for e in ends for o in OUTCOME_KEYS)
+    )
+    out["failed"] = out["episodes"] - int(sum(by_step[e].get("outcomes/success", 0) for e in ends))
     return out

@@ -267,6 +267,23 @@ def records_to_dicts(records: Sequence[EpisodeRecord]) -> list[dict[str, Any]]:
 SUMMARY_KEYS = ("sr", "edr", "shrr", "scrr", "atr", "nnt", "disturbance", "deviation")
 
 
+def mean_ci95(values: Sequence[float]) -> tuple[float | None, float | None]:
+    """Mean and 95% confidence half-width (Student's t, ``n - 1`` degrees of freedom).
+
+    Returns:
+        ``(None, None)`` without values; the half-width is ``None`` for a single value.
+    """
+    vals = np.asarray(values, dtype=np.float64)
+    if vals.size == 0:
+        return None, None
+    if vals.size == 1:
+        return float(vals[0]), None
+    from scipy import stats
+
+    half = stats.t.ppf(0.975, vals.size - 1) * vals.std(ddof=1) / np.sqrt(vals.size)
+    return float(vals.mean()), float(half)
+
+
 def aggregate(summaries: dict[str, dict[str, Any]]) -> dict[str, Any]:
     """Mean and 95% confidence half-widths across several policies (e.g. training seeds).
 
@@ -277,19 +294,13 @@ def aggregate(summaries: dict[str, dict[str, Any]]) -> dict[str, Any]:
         design.md's keys holding the means (``episodes`` is the total), plus ``ci95`` with the
         half-widths and ``policies`` with each policy's own summary.
     """
-    from scipy import stats
-
     n = len(summaries)
     out: dict[str, Any] = {"episodes": sum(s["episodes"] for s in summaries.values())}
     ci: dict[str, float | None] = {}
     for key in SUMMARY_KEYS:
-        vals = np.array([s[key] for s in summaries.values() if s.get(key) is not None], float)
-        out[key] = float(vals.mean()) if vals.size else None
-        if vals.size > 1:
-            half = stats.t.ppf(0.975, vals.size - 1) * vals.std(ddof=1) / np.sqrt(vals.size)
-            ci[key] = float(half)
-        else:
-            ci[key] = None
+        out[key], ci[key] = mean_ci95(
+            [s[key] for s in summaries.values() if s.get(key) is not None]
+        )
     out["ci95"] = ci
     out["policies"] = dict(summaries)
     out["n_policies"] = n

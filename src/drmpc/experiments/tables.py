@@ -9,7 +9,9 @@ deterministic baseline evaluated once, it is the value alone. Only complete runs
 and an ``eval.json`` of the grid's evaluation) count, so tables of a half-finished grid are
 honest about their ``n``: a row shows how many seeds it averages, out of the grid's seeds
 when it has fewer, and a row without any complete run is left out of the table (and named
-under it).
+under it). A second table gives each learned row's training return
+(:func:`drmpc.eval.curves.training_return`): the reward summed over the first 5,000 and 10,000
+data steps and over the whole run, and the share of training episodes that failed.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from drmpc.eval.curves import EARLY_SPANS
 from drmpc.experiments.grid import EVAL_FILE, GRID_FILE, TIMING_FILE
 
 COLUMNS = (
@@ -191,13 +194,19 @@ def _read_eval(folder: Path, wanted: dict[str, Any] | None = None) -> dict[str, 
     return data
 
 
-def format_cell(mean: float | None, ci: float | None, digits: int = 2) -> str:
-    """``mean ± ci``, the mean alone without an interval, ``-`` without a value."""
+def format_cell(mean: float | None, ci: float | None, spec: str = ".2f") -> str:
+    """``mean ± ci``, the mean alone without an interval, ``-`` without a value.
+
+    Args:
+        mean: the value.
+        ci: the 95% half-width.
+        spec: format specification of both numbers.
+    """
     if mean is None:
         return "-"
     if ci is None:
-        return f"{mean:.{digits}f}"
-    return f"{mean:.{digits}f} ± {ci:.{digits}f}"
+        return f"{mean:{spec}}"
+    return f"{mean:{spec}} ± {ci:{spec}}"
 
 
 def format_markdown(rows: Sequence[TableRow], title: str | None = None) -> str:
@@ -233,6 +242,63 @@ def format_csv(rows: Sequence[TableRow]) -> str:
             vals += ["" if mean is None else f"{mean:.6g}", "" if ci is None else f"{ci:.6g}"]
         w.writerow([row.name, row.label, row.runs, row.expected, *vals])
     return buf.getvalue()
+
+
+def training_returns(rows: Sequence[TableRow]) -> dict[str, dict[str, Any]]:
+    """Per learned row: each complete run's training return and their mean and 95% CI.
+
+    Returns:
+        ``{row name: {"runs": {run folder name: training_return}, "mean": {...},
+        "ci95": {...}}}`` where ``failed_share`` (failed / ended episodes) joins the keys;
+        a key is averaged only when every run has it.
+    """
+    from drmpc.eval.curves import training_return
+    from drmpc.eval.runner import mean_ci95
+
+    out: dict[str, dict[str, Any]] = {}
+    for row in rows:
+        if not row.run_dirs:
+            continue
+        per_run: dict[str, dict[str, float]] = {}
+        for d in row.run_dirs:
+            tr: dict[str, float] = {k: float(v) for k, v in training_return(d).items()}
+            tr["failed_share"] = tr["failed"] / tr["episodes"] if tr["episodes"] else float("nan")
+            per_run[d.name] = tr
+        keys = [k for k in next(iter(per_run.values())) if all(k in r for r in per_run.values())]
+        stats = {k: mean_ci95([r[k] for r in per_run.values()]) for k in keys}
+        out[row.name] = {
+            "runs": per_run,
+            "mean": {k: m for k, (m, _) in stats.items()},
+            "ci95": {k: c for k, (_, c) in stats.items()},
+        }
+    return out
+
+
+RETURN_COLUMNS = (
+    *((f"reward_first_{n}", f"first {n:,} steps") for n in EARLY_SPANS),
+    ("reward_all", "all steps"),
+)
+"""Training-return columns: key of :func:`training_returns` and header."""
+
+
+def format_returns(rows: Sequence[TableRow], returns: dict[str, dict[str, Any]]) -> str:
+    """Markdown of the training returns: summed reward, failed share, runs averaged."""
+    header = ["Model", *(h for _, h in RETURN_COLUMNS), "failed episodes", "Runs"]
+    lines = [
+        "**Training return** (reward summed over the training episodes' steps)",
+        "",
+        "| " + " | ".join(header) + " |",
+        "|" + "|".join(["---", *(":---:" for _ in range(len(header) - 2)), "---:"]) + "|",
+    ]
+    for row in rows:
+        if row.name not in returns:
+            continue
+        mean, ci = returns[row.name]["mean"], returns[row.name]["ci95"]
+        cells = [format_cell(mean.get(k), ci.get(k), ",.0f") for k, _ in RETURN_COLUMNS]
+        failed = format_cell(mean.get("failed_share"), ci.get("failed_share"), ".0%")
+        runs = str(row.runs) if row.runs == row.expected else f"{row.runs}/{row.expected}"
+        lines.append("| " + " | ".join([row.label, *cells, failed, runs]) + " |")
+    return "\n".join(lines) + "\n"
 
 
 def format_duration(seconds: float) -> str:
@@ -317,6 +383,9 @@ def write_tables(root: str | Path, name: str | None = None) -> TableFiles:
     if empty:
         notes.append(f"Not shown, no complete run yet: {', '.join(empty)}.")
     text = format_markdown(shown, TITLES.get(name)) + "\n".join(notes) + "\n"
+    returns = training_returns(shown)
+    if returns:
+        text += "\n" + format_returns(shown, returns)
     md, csv_path, js = root / f"{name}.md", root / f"{name}.csv", root / f"{name}.json"
     atomic_write_text(md, text)
     atomic_write_text(csv_path, format_csv(shown))
@@ -334,6 +403,7 @@ def write_tables(root: str | Path, name: str | None = None) -> TableFiles:
                     "train_seconds": r.train_seconds,
                     "run_dirs": [str(d.relative_to(root)) for d in r.run_dirs],
                     "summary": r.summary,
+                    "training_return": returns.get(r.name),
                 }
                 for r in rows
             ],

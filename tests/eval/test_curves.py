@@ -1,0 +1,59 @@
+import json
+
+import pytest
+
+from drmpc.eval.curves import training_return
+from drmpc.experiments.tables import TableRow, format_returns, training_returns
+
+
+def write_run(folder, windows, window=100, log_every=50):
+    """A run folder whose log holds ``windows`` as (reward, successes, safety_human raises)."""
+    folder.mkdir(parents=True)
+    (folder / "config.json").write_text(json.dumps({"train": {"model": "m", "window": window}}))
+    lines = []
+    for i, (reward, ok, hum) in enumerate(windows, start=1):
+        # The half-way record overlaps two windows: its numbers must not be counted.
+        lines.append({"step": i * window - log_every, "rollout/reward_sum": 1e6,
+                      "outcomes/success": 99, "outcomes/safety_human": 99})  # fmt: skip
+        lines.append({"step": i * window, "rollout/reward_sum": reward,
+                      "outcomes/success": ok, "outcomes/safety_human": hum})  # fmt: skip
+    (folder / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in lines))
+    return folder
+
+
+def test_training_return_sums_the_non_overlapping_windows(tmp_path):
+    run = write_run(tmp_path / "a", [(-10.0, 1, 0), (-20.0, 0, 2), (-5.0, 3, 1)])
+    out = training_return(run, spans=(100, 200, 250, 1000))
+    assert out == {
+        "reward_first_100": -10.0,
+        "reward_first_200": -30.0,  # 250 is not a multiple of the window, 1000 not reached
+        "reward_all": -35.0,
+        "steps": 300,
+        "episodes": 7,
+        "failed": 3,
+    }
+
+
+def test_training_return_rejects_a_gap_and_an_empty_log(tmp_path):
+    run = write_run(tmp_path / "a", [(-1.0, 1, 0), (-2.0, 1, 0), (-3.0, 1, 0)])
+    lines = (run / "metrics.jsonl").read_text().splitlines()
+    (run / "metrics.jsonl").write_text("\n".join(lines[:2] + lines[4:]) + "\n")
+    with pytest.raises(ValueError, match="window ending at step 200"):
+        training_return(run)
+    (run / "metrics.jsonl").write_text(lines[0] + "\n")
+    with pytest.raises(ValueError, match="no complete 100-step window"):
+        training_return(run)
+    with pytest.raises(FileNotFoundError, match="no config.json"):
+        training_return(tmp_path)
+
+
+def test_training_return_table_averages_seeds_with_a_t_interval(tmp_path):
+    a = write_run(tmp_path / "m-seed0", [(-100.0, 1, 1)], window=5000)
+    b = write_run(tmp_path / "m-seed1", [(-300.0, 2, 0)], window=5000)
+    row = TableRow("dr-mpc", "DR-MPC", 2, 3, None, (a, b), 0.0)
+    returns = training_returns([row])
+    assert returns["dr-mpc"]["mean"]["reward_first_5000"] == -200.0
+    assert returns["dr-mpc"]["runs"]["m-seed0"]["failed_share"] == 0.5
+    # n = 2: t(0.975, 1) * sd / sqrt(2) = 12.706 * 100 = 1,271; failed share 0.25 +- 3.18
+    md = format_returns([row], returns)
+    assert "| DR-MPC | -200 ± 1,271 | - | -200 ± 1,271 | 25% ± 318% | 2/3 |" in md

@@ -1,8 +1,9 @@
 import json
 
+import numpy as np
 import pytest
 
-from drmpc.eval.curves import training_return
+from drmpc.eval.curves import OUTCOME_KEYS, load_run, plot_training_curves, training_return
 from drmpc.experiments.tables import TableRow, format_returns, training_returns
 
 
@@ -10,13 +11,14 @@ def write_run(folder, windows, window=100, log_every=50):
     """A run folder whose log holds ``windows`` as (reward, successes, safety_human raises)."""
     folder.mkdir(parents=True)
     (folder / "config.json").write_text(json.dumps({"train": {"model": "m", "window": window}}))
+    zero = {f"outcomes/{o}": 0 for o in OUTCOME_KEYS}
     lines = []
     for i, (reward, ok, hum) in enumerate(windows, start=1):
         # The half-way record overlaps two windows: its numbers must not be counted.
-        lines.append({"step": i * window - log_every, "rollout/reward_sum": 1e6,
-                      "outcomes/success": 99, "outcomes/safety_human": 99})  # fmt: skip
-        lines.append({"step": i * window, "rollout/reward_sum": reward,
-                      "outcomes/success": ok, "outcomes/safety_human": hum})  # fmt: skip
+        half = {"outcomes/success": 99, "outcomes/safety_human": 99}
+        lines.append({**zero, "step": i * window - log_every, "rollout/reward_sum": 1e6, **half})
+        end = {"outcomes/success": ok, "outcomes/safety_human": hum}
+        lines.append({**zero, "step": i * window, "rollout/reward_sum": reward, **end})
     (folder / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in lines))
     return folder
 
@@ -57,3 +59,13 @@ def test_training_return_table_averages_seeds_with_a_t_interval(tmp_path):
     # n = 2: t(0.975, 1) * sd / sqrt(2) = 12.706 * 100 = 1,271; failed share 0.25 +- 3.18
     md = format_returns([row], returns)
     assert "| DR-MPC | -200 ± 1,271 | - | -200 ± 1,271 | 25% ± 318% | 2/3 |" in md
+
+
+def test_reward_total_curve_is_the_running_sum_at_window_ends(tmp_path):
+    run = write_run(tmp_path / "a", [(-10.0, 1, 0), (-20.0, 0, 2), (-5.0, 3, 1)])
+    _, data = load_run(run)
+    np.testing.assert_array_equal(data["step"], [50, 100, 150, 200, 250, 300])
+    np.testing.assert_array_equal(
+        data["rollout/reward_total"], [np.nan, -10.0, np.nan, -30.0, np.nan, -35.0]
+    )
+    assert plot_training_curves([run], tmp_path / "fig.png").stat().st_size > 10_000

@@ -2,7 +2,7 @@
 
 Each run's ``metrics.jsonl`` holds rolling 500-step windows every 250 steps. The figure shows,
 per model (runs of the same model are averaged, with a band of one standard deviation across
-seeds): the reward collected per window, the outcome rates of the episodes that ended in the
+seeds): the reward collected per window and summed since the start, the outcome rates of the episodes that ended in the
 window, and, where logged, the in-distribution fraction, mean alpha and beta.
 :func:`training_return` sums the same windows into the return of the first N data steps: the
 paper's claims that DR-MPC starts at MPC-level return and that the OOD pipeline raises the
@@ -16,6 +16,7 @@ import warnings
 from collections import defaultdict
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -26,25 +27,57 @@ EARLY_SPANS = (5_000, 10_000)
 """Data steps of the early-return columns: 1/7.5 and 1/3.75 of the paper's 37,500."""
 
 
-def load_run(run_dir: str | Path) -> tuple[str, dict[str, np.ndarray]]:
-    """A run's model name and its metrics as arrays keyed by metric name (plus ``step``)."""
+def _read_run(run_dir: str | Path) -> tuple[dict[str, Any], list[dict[str, float]]]:
+    """A run's ``train`` config section and its metric records."""
     run = Path(run_dir)
     cfg_file = run / "config.json"
     if not cfg_file.is_file():
         raise FileNotFoundError(f"{run} is not a training run folder (no config.json)")
     from drmpc.rl.io import read_metrics  # imports torch; table writing should not
 
-    model = json.loads(cfg_file.read_text())["train"]["model"]
+    train: dict[str, Any] = json.loads(cfg_file.read_text())["train"]
     rows = read_metrics(run / "metrics.jsonl")
     if not rows:
         raise ValueError(f"{run}/metrics.jsonl has no records yet")
+    return train, rows
+
+
+def _window_ends(steps: np.ndarray, window: int) -> tuple[np.ndarray, int | None]:
+    """Indices of the records ending consecutive windows from the start, and the first gap.
+
+    Returns:
+        The indices (in step order) of the records at steps ``window, 2 window, ...`` up to
+        the first missing one, and that missing step (``None`` when there is no gap).
+    """
+    order = np.argsort(steps, kind="stable")
+    at_ends = order[steps[order] % window == 0]
+    expected = window * np.arange(1, at_ends.size + 1)
+    bad = np.flatnonzero(steps[at_ends] != expected)
+    if bad.size:
+        return at_ends[: bad[0]], int(expected[bad[0]])
+    return at_ends, None
+
+
+def load_run(run_dir: str | Path) -> tuple[str, dict[str, np.ndarray]]:
+    """A run's model name and its metrics as arrays keyed by metric name (plus ``step``).
+
+    Adds ``rate/<outcome>`` (share of the window's ended episodes) and
+    ``rollout/reward_total`` (reward summed since the start, at the records ending each
+    non-overlapping window; NaN at the others).
+    """
+    train, rows = _read_run(run_dir)
     keys = sorted({k for r in rows for k in r})
     data = {k: np.array([r.get(k, np.nan) for r in rows], dtype=np.float64) for k in keys}
     ended = sum(data.get(f"outcomes/{o}", 0.0) for o in OUTCOME_KEYS)
     for o in RATE_KEYS:
         with np.errstate(invalid="ignore", divide="ignore"):
             data[f"rate/{o}"] = np.where(ended > 0, data[f"outcomes/{o}"] / ended, np.nan)
-    return model, data
+    if "rollout/reward_sum" in data:
+        ends, _ = _window_ends(data["step"], int(train.get("window", 500)))
+        total = np.full(data["step"].shape, np.nan)
+        total[ends] = np.cumsum(data["rollout/reward_sum"][ends])
+        data["rollout/reward_total"] = total
+    return str(train["model"]), data
 
 
 def plot_training_curves(run_dirs: Sequence[str | Path], out: str | Path) -> Path:
@@ -60,6 +93,7 @@ def plot_training_curves(run_dirs: Sequence[str | Path], out: str | Path) -> Pat
         by_model[model].append(data)
     panels = [
         ("rollout/reward_sum", "reward per 500 steps"),
+        ("rollout/reward_total", "reward summed since the start"),
         ("rate/success", "success rate"),
         ("rate/safety_human", "safety-human raise rate"),
         ("rate/safety_corridor", "safety-corridor raise rate"),
@@ -81,6 +115,10 @@ def plot_training_curves(run_dirs: Sequence[str | Path], out: str | Path) -> Pat
                 # windows without an ended episode have no rate (NaN): a gap in the line
                 warnings.simplefilter("ignore", RuntimeWarning)
                 mean = np.nanmean(ys, axis=0)
+            if key == "rollout/reward_total":
+                # defined at window ends only: join those points
+                keep = np.isfinite(mean)
+                steps, mean, ys = steps[keep], mean[keep], ys[:, keep]
             ax.plot(steps, mean, color=colours[model], label=f"{model} ({len(runs_k)})")
             if len(runs_k) > 1:
                 with warnings.catch_warnings():
@@ -123,29 +161,23 @@ def training_return(
         FileNotFoundError: ``run_dir`` is not a run folder.
         ValueError: the log has no complete window, or one is missing (the step is named).
     """
-    run = Path(run_dir)
-    cfg_file = run / "config.json"
-    if not cfg_file.is_file():
-        raise FileNotFoundError(f"{run} is not a training run folder (no config.json)")
-    from drmpc.rl.io import read_metrics
-
-    window = int(json.loads(cfg_file.read_text())["train"].get("window", 500))
-    by_step = {int(r["step"]): r for r in read_metrics(run / "metrics.jsonl")}
-    ends = sorted(s for s in by_step if s % window == 0)
-    if not ends:
-        raise ValueError(f"{run}/metrics.jsonl has no complete {window}-step window yet")
-    for i, end in enumerate(ends, start=1):
-        if end != i * window:
-            raise ValueError(f"{run}/metrics.jsonl lacks the window ending at step {i * window}")
-    rewards = np.cumsum([by_step[e]["rollout/reward_sum"] for e in ends])
+    train, rows = _read_run(run_dir)
+    window = int(train.get("window", 500))
+    steps = np.array([r["step"] for r in rows], dtype=np.int64)
+    ends, gap = _window_ends(steps, window)
+    log = Path(run_dir) / "metrics.jsonl"
+    if gap is not None:
+        raise ValueError(f"{log} lacks the window ending at step {gap}")
+    if not ends.size:
+        raise ValueError(f"{log} has no complete {window}-step window yet")
+    windows = [rows[i] for i in ends]
+    rewards = np.cumsum([r["rollout/reward_sum"] for r in windows])
     out: dict[str, float | int] = {}
     for span in spans:
-        if span % window == 0 and span <= ends[-1]:
+        if span % window == 0 and span <= windows[-1]["step"]:
             out[f"reward_first_{span}"] = float(rewards[span // window - 1])
     out["reward_all"] = float(rewards[-1])
-    out["steps"] = ends[-1]
-    out["episodes"] = int(
-        sum(by_step[e].get(f"outcomes/{o}", 0) for e in ends for o in OUTCOME_KEYS)
-    )
-    out["failed"] = out["episodes"] - int(sum(by_step[e].get("outcomes/success", 0) for e in ends))
+    out["steps"] = int(windows[-1]["step"])
+    out["episodes"] = int(sum(r.get(f"outcomes/{o}", 0) for r in windows for o in OUTCOME_KEYS))
+    out["failed"] = out["episodes"] - int(sum(r.get("outcomes/success", 0) for r in windows))
     return out

@@ -2,8 +2,9 @@
 
 Each run's ``metrics.jsonl`` holds rolling 500-step windows every 250 steps. The figure shows,
 per model (runs of the same model are averaged, with a band of one standard deviation across
-seeds): the reward collected per window and summed since the start, the outcome rates of the episodes that ended in the
-window, and, where logged, the in-distribution fraction, mean alpha and beta.
+seeds): the reward collected per window and summed since the start, the outcome rates of the
+episodes that ended in the window, and, where logged, the in-distribution fraction, mean alpha
+and beta.
 :func:`training_return` sums the same windows into the return of the first N data steps: the
 paper's claims that DR-MPC starts at MPC-level return and that the OOD pipeline raises the
 early return (Section VI) are about it.

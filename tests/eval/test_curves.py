@@ -26,9 +26,14 @@ def write_run(folder, windows, window=100, log_every=50):
 def test_training_return_sums_the_non_overlapping_windows(tmp_path):
     run = write_run(tmp_path / "a", [(-10.0, 1, 0), (-20.0, 0, 2), (-5.0, 3, 1)])
     out = training_return(run, spans=(100, 200, 250, 1000))
+    # 250 is not a multiple of the window, 1000 is not reached
     assert out == {
         "reward_first_100": -10.0,
-        "reward_first_200": -30.0,  # 250 is not a multiple of the window, 1000 not reached
+        "episodes_first_100": 1,
+        "failed_first_100": 0,
+        "reward_first_200": -30.0,
+        "episodes_first_200": 3,
+        "failed_first_200": 2,
         "reward_all": -35.0,
         "steps": 300,
         "episodes": 7,
@@ -50,15 +55,20 @@ def test_training_return_rejects_a_gap_and_an_empty_log(tmp_path):
 
 
 def test_training_return_table_averages_seeds_with_a_t_interval(tmp_path):
-    a = write_run(tmp_path / "m-seed0", [(-100.0, 1, 1)], window=5000)
-    b = write_run(tmp_path / "m-seed1", [(-300.0, 2, 0)], window=5000)
+    # windows of 5,000 steps: (reward, successes, safety-human raises)
+    a = write_run(tmp_path / "m-seed0", [(-100.0, 1, 1), (-50.0, 2, 0)], window=5000)
+    b = write_run(tmp_path / "m-seed1", [(-300.0, 2, 0), (-10.0, 1, 1)], window=5000)
     row = TableRow("dr-mpc", "DR-MPC", 2, 3, None, (a, b), 0.0)
     returns = training_returns([row])
     assert returns["dr-mpc"]["mean"]["reward_first_5000"] == -200.0
-    assert returns["dr-mpc"]["runs"]["m-seed0"]["failed_share"] == 0.5
-    # n = 2: t(0.975, 1) * sd / sqrt(2) = 12.706 * 100 = 1,271; failed share 0.25 +- 3.18
+    seed0 = returns["dr-mpc"]["runs"]["m-seed0"]
+    assert seed0["failed_share_first_10000"] == seed0["failed_share"] == 0.25
+    assert returns["dr-mpc"]["runs"]["m-seed1"]["failed_share_first_5000"] == 0.0
+    # n = 2: t(0.975, 1) * sd / sqrt(2) = 12.706 * |a - b| / 2
     md = format_returns([row], returns)
-    assert "| DR-MPC | -200 ± 1,271 | - | -200 ± 1,271 | 25% ± 318% | 2/3 |" in md
+    assert (
+        "| DR-MPC | -200 ± 1,271 | -230 ± 1,016 | -230 ± 1,016 | 25% ± 0% | 25% ± 0% | 2/3 |" in md
+    )
 
 
 def test_reward_total_curve_is_the_running_sum_at_window_ends(tmp_path):

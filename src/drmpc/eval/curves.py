@@ -154,9 +154,10 @@ def training_return(
             the window or the run has not got that far.
 
     Returns:
-        ``reward_first_<N>`` for each span reached, ``reward_all`` and ``steps`` (the steps
-        the windows cover), ``episodes`` (ended during training) and ``failed`` (of them,
-        every outcome but success, timeouts included).
+        ``reward_all`` and ``steps`` (the steps the windows cover), ``episodes`` (ended during
+        training) and ``failed`` (of them, every outcome but success, timeouts included);
+        ``reward_first_<N>``, ``episodes_first_<N>`` and ``failed_first_<N>`` the same over
+        the first N steps, for each span reached.
 
     Raises:
         FileNotFoundError: ``run_dir`` is not a run folder.
@@ -173,12 +174,17 @@ def training_return(
         raise ValueError(f"{log} has no complete {window}-step window yet")
     windows = [rows[i] for i in ends]
     rewards = np.cumsum([r["rollout/reward_sum"] for r in windows])
+    episodes = np.cumsum([sum(r.get(f"outcomes/{o}", 0) for o in OUTCOME_KEYS) for r in windows])
+    failed = episodes - np.cumsum([r.get("outcomes/success", 0) for r in windows])
     out: dict[str, float | int] = {}
     for span in spans:
         if span % window == 0 and span <= windows[-1]["step"]:
-            out[f"reward_first_{span}"] = float(rewards[span // window - 1])
+            i = span // window - 1
+            out[f"reward_first_{span}"] = float(rewards[i])
+            out[f"episodes_first_{span}"] = int(episodes[i])
+            out[f"failed_first_{span}"] = int(failed[i])
     out["reward_all"] = float(rewards[-1])
     out["steps"] = int(windows[-1]["step"])
-    out["episodes"] = int(sum(r.get(f"outcomes/{o}", 0) for r in windows for o in OUTCOME_KEYS))
-    out["failed"] = out["episodes"] - int(sum(r.get("outcomes/success", 0) for r in windows))
+    out["episodes"] = int(episodes[-1])
+    out["failed"] = int(failed[-1])
     return out

@@ -249,8 +249,9 @@ def training_returns(rows: Sequence[TableRow]) -> dict[str, dict[str, Any]]:
 
     Returns:
         ``{row name: {"runs": {run folder name: training_return}, "mean": {...},
-        "ci95": {...}}}`` where ``failed_share`` (failed / ended episodes) joins the keys;
-        a key is averaged only when every run has it.
+        "ci95": {...}}}``, where ``failed_share`` (failed / ended episodes) and
+        ``failed_share_first_<N>`` join :func:`drmpc.eval.curves.training_return`'s keys; a
+        key is averaged only when every run has it.
     """
     from drmpc.eval.curves import training_return
     from drmpc.eval.runner import mean_ci95
@@ -262,7 +263,9 @@ def training_returns(rows: Sequence[TableRow]) -> dict[str, dict[str, Any]]:
         per_run: dict[str, dict[str, float]] = {}
         for d in row.run_dirs:
             tr: dict[str, float] = {k: float(v) for k, v in training_return(d).items()}
-            tr["failed_share"] = tr["failed"] / tr["episodes"] if tr["episodes"] else float("nan")
+            for key in [k for k in tr if k.startswith("failed")]:
+                ended = tr[key.replace("failed", "episodes")]
+                tr[key.replace("failed", "failed_share")] = tr[key] / ended if ended else 0.0
             per_run[d.name] = tr
         keys = [k for k in next(iter(per_run.values())) if all(k in r for r in per_run.values())]
         stats = {k: mean_ci95([r[k] for r in per_run.values()]) for k in keys}
@@ -275,29 +278,34 @@ def training_returns(rows: Sequence[TableRow]) -> dict[str, dict[str, Any]]:
 
 
 RETURN_COLUMNS = (
-    *((f"reward_first_{n}", f"first {n:,} steps") for n in EARLY_SPANS),
-    ("reward_all", "all steps"),
+    *(
+        (f"reward_first_{n}", f"{'reward: ' if i == 0 else ''}first {n:,} steps", ",.0f")
+        for i, n in enumerate(EARLY_SPANS)
+    ),
+    ("reward_all", "all steps", ",.0f"),
+    (f"failed_share_first_{EARLY_SPANS[-1]}", f"failed: first {EARLY_SPANS[-1]:,}", ".0%"),
+    ("failed_share", "all steps", ".0%"),
 )
-"""Training-return columns: key of :func:`training_returns` and header."""
+"""Training-return columns: key of :func:`training_returns`, header, number format."""
 
 
 def format_returns(rows: Sequence[TableRow], returns: dict[str, dict[str, Any]]) -> str:
     """Markdown of the training returns: summed reward, failed share, runs averaged."""
-    header = ["Model", *(h for _, h in RETURN_COLUMNS), "failed episodes", "Runs"]
+    header = ["Model", *(h for _, h, _ in RETURN_COLUMNS), "Runs"]
     lines = [
-        "**Training return** (reward summed over the training episodes' steps)",
+        "**Training return** (reward summed over the training steps; share of the training "
+        "episodes that failed)",
         "",
         "| " + " | ".join(header) + " |",
-        "|" + "|".join(["---", *(":---:" for _ in range(len(header) - 2)), "---:"]) + "|",
+        "|" + "|".join(["---", *(":---:" for _ in RETURN_COLUMNS), "---:"]) + "|",
     ]
     for row in rows:
         if row.name not in returns:
             continue
         mean, ci = returns[row.name]["mean"], returns[row.name]["ci95"]
-        cells = [format_cell(mean.get(k), ci.get(k), ",.0f") for k, _ in RETURN_COLUMNS]
-        failed = format_cell(mean.get("failed_share"), ci.get("failed_share"), ".0%")
+        cells = [format_cell(mean.get(k), ci.get(k), spec) for k, _, spec in RETURN_COLUMNS]
         runs = str(row.runs) if row.runs == row.expected else f"{row.runs}/{row.expected}"
-        lines.append("| " + " | ".join([row.label, *cells, failed, runs]) + " |")
+        lines.append("| " + " | ".join([row.label, *cells, runs]) + " |")
     return "\n".join(lines) + "\n"
 
 

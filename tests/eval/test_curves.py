@@ -79,3 +79,16 @@ def test_reward_total_curve_is_the_running_sum_at_window_ends(tmp_path):
         data["rollout/reward_total"], [np.nan, -10.0, np.nan, -30.0, np.nan, -35.0]
     )
     assert plot_training_curves([run], tmp_path / "fig.png").stat().st_size > 10_000
+
+
+def test_a_run_without_a_readable_log_is_named_not_fatal(tmp_path):
+    good = write_run(tmp_path / "m-seed0", [(-100.0, 1, 1)], window=5000)
+    bad = write_run(tmp_path / "m-seed1", [(-300.0, 2, 0)], window=5000)
+    (bad / "metrics.jsonl").write_text('{"step": 2500, "rollout/reward_sum": 0.0}\n')
+    row = TableRow("dr-mpc", "DR-MPC", 2, 2, None, (good, bad), 0.0)
+    returns = training_returns([row])
+    assert list(returns["dr-mpc"]["runs"]) == ["m-seed0"]
+    assert "no complete 5000-step window" in returns["dr-mpc"]["unreadable"]["m-seed1"]
+    md = format_returns([row], returns)
+    assert "| DR-MPC | -100 | - | -100 | - | 50% | 1/2 |" in md
+    assert "Left out, no training return from the log: m-seed1 (" in md

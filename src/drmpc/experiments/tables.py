@@ -11,7 +11,9 @@ honest about their ``n``: a row shows how many seeds it averages, out of the gri
 when it has fewer, and a row without any complete run is left out of the table (and named
 under it). A second table gives each learned row's training return
 (:func:`drmpc.eval.curves.training_return`): the reward summed over the first 5,000 and 10,000
-data steps and over the whole run, and the share of training episodes that failed.
+data steps and over the whole run, and the share of training episodes that failed in the
+first 10,000 steps and in all. A run whose ``metrics.jsonl`` cannot give it is named under
+that table instead of failing the tables.
 """
 
 from __future__ import annotations
@@ -249,9 +251,10 @@ def training_returns(rows: Sequence[TableRow]) -> dict[str, dict[str, Any]]:
 
     Returns:
         ``{row name: {"runs": {run folder name: training_return}, "mean": {...},
-        "ci95": {...}}}``, where ``failed_share`` (failed / ended episodes) and
-        ``failed_share_first_<N>`` join :func:`drmpc.eval.curves.training_return`'s keys; a
-        key is averaged only when every run has it.
+        "ci95": {...}, "unreadable": {run folder name: reason}}}``, where ``failed_share``
+        (failed / ended episodes) and ``failed_share_first_<N>`` join
+        :func:`drmpc.eval.curves.training_return`'s keys (when any episode ended); a key is
+        averaged only when every readable run has it.
     """
     from drmpc.eval.curves import training_return
     from drmpc.eval.runner import mean_ci95
@@ -261,18 +264,26 @@ def training_returns(rows: Sequence[TableRow]) -> dict[str, dict[str, Any]]:
         if not row.run_dirs:
             continue
         per_run: dict[str, dict[str, float]] = {}
+        unreadable: dict[str, str] = {}
         for d in row.run_dirs:
-            tr: dict[str, float] = {k: float(v) for k, v in training_return(d).items()}
+            try:
+                tr: dict[str, float] = {k: float(v) for k, v in training_return(d).items()}
+            except (OSError, ValueError, KeyError) as exc:
+                unreadable[d.name] = str(exc)
+                continue
             for key in [k for k in tr if k.startswith("failed")]:
                 ended = tr[key.replace("failed", "episodes")]
-                tr[key.replace("failed", "failed_share")] = tr[key] / ended if ended else 0.0
+                if ended:
+                    tr[key.replace("failed", "failed_share")] = tr[key] / ended
             per_run[d.name] = tr
-        keys = [k for k in next(iter(per_run.values())) if all(k in r for r in per_run.values())]
+        first = next(iter(per_run.values()), {})
+        keys = [k for k in first if all(k in r for r in per_run.values())]
         stats = {k: mean_ci95([r[k] for r in per_run.values()]) for k in keys}
         out[row.name] = {
             "runs": per_run,
             "mean": {k: m for k, (m, _) in stats.items()},
             "ci95": {k: c for k, (_, c) in stats.items()},
+            "unreadable": unreadable,
         }
     return out
 
@@ -304,8 +315,12 @@ def format_returns(rows: Sequence[TableRow], returns: dict[str, dict[str, Any]])
             continue
         mean, ci = returns[row.name]["mean"], returns[row.name]["ci95"]
         cells = [format_cell(mean.get(k), ci.get(k), spec) for k, _, spec in RETURN_COLUMNS]
-        runs = str(row.runs) if row.runs == row.expected else f"{row.runs}/{row.expected}"
+        n = len(returns[row.name]["runs"])
+        runs = str(n) if n == row.expected else f"{n}/{row.expected}"
         lines.append("| " + " | ".join([row.label, *cells, runs]) + " |")
+    bad = [f"{run} ({why})" for r in returns.values() for run, why in r["unreadable"].items()]
+    if bad:
+        lines += ["", f"Left out, no training return from the log: {'; '.join(bad)}."]
     return "\n".join(lines) + "\n"
 
 

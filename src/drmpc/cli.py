@@ -302,7 +302,7 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
     specs, baselines = table_grid(args.table, seeds, args.steps, rows)
     out = Path(args.out or f"results/{args.table}")
     if args.status:
-        return _print_grid_status(args.table, specs, baselines, out, args.episodes)
+        return _print_grid_status(args.table, specs, baselines, out, args.episodes, args.reuse)
     t0 = time.perf_counter()
     result = run_grid(
         specs,
@@ -313,6 +313,7 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
         baselines=baselines,
         ray_address=args.ray,
         ray_cpus=args.ray_cpus,
+        reuse=args.reuse,
     )
     files = write_tables(out, args.table)
     _eprint(
@@ -332,23 +333,33 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
 
 
 def _print_grid_status(
-    table: str, specs: Sequence[Any], baselines: Sequence[str], out: Path, episodes: int
+    table: str,
+    specs: Sequence[Any],
+    baselines: Sequence[str],
+    out: Path,
+    episodes: int,
+    reuse: Sequence[str] = (),
 ) -> int:
     from drmpc.experiments.grid import grid_status
     from drmpc.experiments.tables import format_duration
 
-    rows = grid_status(specs, out, eval_episodes=episodes, baselines=baselines)
+    rows = grid_status(specs, out, eval_episodes=episodes, baselines=baselines, reuse=reuse)
     complete = sum(r.state == "complete" for r in rows)
-    spent = sum(r.train_seconds for r in rows)
-    left = [r.remaining_seconds for r in rows if r.state != "complete"]
+    copied = [r for r in rows if r.detail.startswith("reused from")]
+    spent = sum(r.train_seconds for r in rows if r not in copied)
+    left = [r.remaining_seconds for r in rows if r.state not in ("complete", "to reuse")]
     if any(v is None for v in left):
         eta = "time left unknown (no run has a recorded pace yet)"
     else:
-        eta = f"about {format_duration(sum(v or 0.0 for v in left))} of training left"
+        eta = (
+            f"about {format_duration(sum(v or 0.0 for v in left))} of training left "
+            "(at each run's recorded pace, one run after another)"
+        )
+    reused = f" ({len(copied)} reused from other grids, their training not counted)"
     print(
-        f"{table} in {out}: {complete} of {len(rows)} complete; "
-        f"{format_duration(spent)} of training so far, {eta} "
-        "(at each run's recorded pace, one run after another)"
+        f"{table} in {out}: {complete} of {len(rows)} complete"
+        + (reused if copied else "")
+        + f"; {format_duration(spent)} of training so far, {eta}"
     )
     print(
         f"{'run':<24} {'state':<12} {'saved step':>12} {'logged':>7} {'training':>9} "
@@ -359,7 +370,7 @@ def _print_grid_status(
         logged = str(r.logged_step) if r.logged_step else ""
         spent_r = format_duration(r.train_seconds) if r.train_seconds else ""
         left_r = "" if r.remaining_seconds is None else format_duration(r.remaining_seconds)
-        if r.state == "complete" or not r.steps:
+        if r.state in ("complete", "to reuse") or not r.steps:
             left_r = ""
         sr = "" if r.sr is None else f"{r.sr:.2f}"
         line = f"{r.run_id:<24} {r.state:<12} {step:>12} {logged:>7} {spent_r:>9} {left_r:>9}"
@@ -499,6 +510,16 @@ def build_parser(with_train_options: bool = True) -> argparse.ArgumentParser:
         type=int,
         default=1,
         help="CPUs (and torch threads) each Ray task reserves (default 1)",
+    )
+    ex.add_argument(
+        "--reuse",
+        action="append",
+        default=[],
+        metavar="GRID",
+        help="copy a run that this grid folder has not started from another grid folder "
+        "holding the very same run (same config, same evaluation episodes) instead of "
+        "training it, e.g. --reuse results/table1 for table2's base row (Table I's "
+        "DR-MPC w/ OOD); repeatable",
     )
     ex.add_argument(
         "--status",

@@ -10,6 +10,7 @@ from drmpc.config_io import to_dict
 from drmpc.experiments.grid import (
     ABLATIONS,
     RunSpec,
+    find_reusable,
     grid_status,
     run_grid,
     spec_config,
@@ -409,3 +410,98 @@ def test_status_reports_each_state_and_estimates_the_time_left(tmp_path, capsys)
     assert re.search(r"base-seed1 +started +0/40 +10 +1 s +4 s", out)
     assert re.search(r"base-seed2 +not started +0/40 +4 s", out)
     assert sorted((p, p.stat().st_mtime_ns) for p in tmp_path.rglob("*")) == before
+
+
+def test_table2_base_row_is_copied_from_table1_and_its_time_is_not_counted_twice(
+    table1, tmp_path, capsys
+):
+    t1, _ = table1
+    source = t1 / "runs" / "dr-mpc-ood-seed0"
+    out = tmp_path / "table2"
+    specs = table2_grid(1, STEPS, ["base", "no-r_goal"])
+    kw = {"eval_episodes": 2, "base_overrides": FAST}
+    # Status first: base is Table I's DR-MPC w/ OOD run; the ablation has no twin anywhere.
+    status = {r.run_id: r for r in grid_status(specs, out, reuse=[t1], **kw)}
+    assert status["base-seed0"].state == "to reuse"
+    assert status["base-seed0"].detail == f"from {source}"
+    assert status["no-r_goal-seed0"].state == "not started"
+    assert not out.exists()
+
+    result = run_grid(specs, out, workers=0, name="table2", reuse=[t1], verbose=False, **kw)
+    assert [r.status for r in result.runs] == ["reused", "trained"]
+    copy = out / "runs" / "base-seed0"
+    for f in ("final.pt", "eval.json", "config.json", "metrics.jsonl", "timing.json"):
+        assert (copy / f).read_bytes() == (source / f).read_bytes(), f
+    assert not (copy / "checkpoint.pt").exists()
+    note = json.loads((copy / "reused.json").read_text())
+    assert note == {"source": str(source), "grid": "table1", "run_id": "dr-mpc-ood-seed0"}
+    # A copy is never searched as an original, and a complete copy is simply skipped.
+    meta = {"scenario": "paper", "episodes": 2, "seed": 0}
+    assert find_reusable(specs[0], [out], FAST, meta) is None
+    again = run_grid(specs, out, workers=0, name="table2", reuse=[t1], verbose=False, **kw)
+    assert [r.status for r in again.runs] == ["skipped", "skipped"]
+
+    files = write_tables(out)
+    trained = json.loads((out / "runs/no-r_goal-seed0/timing.json").read_text())["train_seconds"]
+    assert files.train_seconds == pytest.approx(trained)
+    md = files.markdown.read_text()
+    assert "summed over 1 complete runs, not counting 1 copied from other grids" in md
+    assert f"base-seed0 from {source}" in md
+    assert json.loads(files.json.read_text())["reused"] == {"runs/base-seed0": str(source)}
+
+    rows = {r.run_id: r for r in grid_status(specs, out, **kw)}
+    assert rows["base-seed0"].state == "complete"
+    assert rows["base-seed0"].detail == f"reused from {source}"
+
+
+def test_cli_status_shows_what_reuse_would_copy_and_what_was_copied(
+    table1, tmp_path, monkeypatch, capsys
+):
+    import drmpc.experiments.grid as grid
+
+    t1, _ = table1
+    real = grid.grid_status
+    monkeypatch.setattr(grid, "grid_status", lambda *a, **k: real(*a, base_overrides=FAST, **k))
+    out = tmp_path / "t2"
+    argv = ["experiment", "table2", "--models", "base", "--seeds", "1", "--steps", str(STEPS),
+            "--episodes", "2", "--out", str(out), "--status", "--reuse", str(t1)]  # fmt: skip
+    assert main(argv) == 0
+    text = capsys.readouterr().out
+    assert text.startswith(f"table2 in {out}: 0 of 1 complete; 0 s of training so far")
+    assert re.search(r"base-seed0 +to reuse +40/40\n", text)
+    assert f"    from {t1 / 'runs' / 'dr-mpc-ood-seed0'}" in text
+    specs = table2_grid(1, STEPS, ["base"])
+    run_grid(specs, out, workers=0, name="table2", eval_episodes=2, base_overrides=FAST,
+             reuse=[t1], verbose=False)  # fmt: skip
+    assert main(argv) == 0
+    text = capsys.readouterr().out
+    assert text.startswith(
+        f"table2 in {out}: 1 of 1 complete (1 reused from other grids, their training not "
+        "counted); 0 s of training so far"
+    )
+    assert "    reused from " in text
+    # A --reuse folder that holds no grid is a one-line error.
+    bad = argv[:-1] + [str(tmp_path / "nothing")]
+    assert main(bad[: bad.index("--status")] + bad[bad.index("--status") + 1 :]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "holds no grid (grid.json missing)" in err
+
+
+def test_reuse_needs_the_same_config_evaluation_and_reward_yardstick(table1, tmp_path):
+    t1, _ = table1
+    spec = RunSpec("base", "dr-mpc-ood", 0, STEPS)
+    meta = {"scenario": "paper", "episodes": 2, "seed": 0}
+    assert find_reusable(spec, [t1], FAST, meta) == t1 / "runs" / "dr-mpc-ood-seed0"
+    # Thread count and device do not change results; the batch size does.
+    assert find_reusable(spec, [t1], {**FAST, "train.threads": 2}, meta) is not None
+    assert find_reusable(spec, [t1], {**FAST, "train.batch_size": 16}, meta) is None
+    assert find_reusable(spec, [t1], FAST, {**meta, "episodes": 3}) is None
+    # Another grid-wide reward changes the disturbance yardstick of the evaluation.
+    other = {**FAST, "env.reward.goal": 0.0}
+    goal0 = RunSpec("base", "dr-mpc-ood", 0, STEPS, (("env.reward.goal", 0.0),))
+    assert find_reusable(goal0, [t1], other, meta) is None
+    assert find_reusable(spec, [tmp_path], FAST, meta) is None  # no grid there
+    with pytest.raises(ValueError, match="holds no grid"):
+        run_grid([spec], tmp_path / "g", reuse=[tmp_path], verbose=False)
+    with pytest.raises(ValueError, match="this grid's own folder"):
+        run_grid([spec], t1, reuse=[t1], verbose=False)

@@ -8,12 +8,17 @@ A grid is a list of :class:`RunSpec` (a model, a seed, a step budget and config 
         eval.json                      fixed seeded evaluation of final.pt
         timing.json                    wall time of training and evaluation
         error.txt                      the one-line error of a failed run (then a traceback)
+        reused.json                    where a run copied from another grid came from
     root/baselines/<name>/eval.json    non-learned baselines, evaluated once per grid
 
 Re-running the same grid is always safe: a run with ``final.pt`` and a matching
 ``eval.json`` is skipped, one with ``checkpoint.pt`` is resumed (bit-exactly, see
 :mod:`drmpc.rl.trainer`), anything else starts fresh. A failed run is recorded and the rest
 of the grid goes on; running the grid again retries it.
+
+A run whose config another grid has already trained and evaluated on the same episodes can
+be copied from it instead of trained (``reuse``): Table II's ``base`` row is Table I's
+DR-MPC w/ OOD, as in the paper, where both tables show the same numbers for it.
 
 Runs go to local worker processes, or, with ``ray_address``, to a Ray cluster as one remote
 task per run. Ray workers never touch the grid folder: each task gets the run folder's files
@@ -75,6 +80,8 @@ EVAL_FILE = "eval.json"
 TIMING_FILE = "timing.json"
 ERROR_FILE = "error.txt"
 GRID_FILE = "grid.json"
+REUSED_FILE = "reused.json"
+CHECKPOINT_FILE = "checkpoint.pt"
 
 Override = tuple[str, Any]
 
@@ -114,8 +121,8 @@ class RunResult:
         name: the table row.
         path: the run (or baseline) folder.
         status: ``trained`` (from scratch), ``resumed`` (from its checkpoint), ``evaluated``
-            (training was complete, only the evaluation ran), ``skipped`` (complete) or
-            ``failed``.
+            (training was complete, only the evaluation ran), ``skipped`` (complete),
+            ``reused`` (copied from another grid's identical run) or ``failed``.
         train_seconds: wall time of this call's training, ``None`` when none ran.
         eval_seconds: wall time of this call's evaluation, ``None`` when none ran.
         error: the one-line error of a failed run.
@@ -493,6 +500,86 @@ def _plan_run(
     return job, None
 
 
+def _reward_yardstick(base_overrides: Mapping[str, Any] | None) -> dict[str, Any]:
+    """The reward scales a grid evaluates every run with (see :func:`_plan_run`)."""
+    from drmpc.config_io import to_dict
+
+    base = spec_config(RunSpec("base", "dr-mpc", 0, 1), base_overrides)
+    return dict(to_dict(base.env)["reward"])
+
+
+def find_reusable(
+    spec: RunSpec,
+    sources: Sequence[str | Path],
+    base_overrides: Mapping[str, Any] | None = None,
+    eval_meta: Mapping[str, Any] | None = None,
+) -> Path | None:
+    """A complete run of another grid that is exactly the run ``spec`` asks for.
+
+    A run qualifies when its config equals ``spec``'s (up to :data:`IGNORED_FIELDS`), it
+    has ``final.pt``, its ``eval.json`` is of the same episodes, and its grid scores the
+    disturbance with the same reward scales, so that its evaluation is the one this grid
+    would compute.
+
+    Args:
+        spec: the run wanted.
+        sources: grid folders to search (each with ``grid.json`` and ``runs/``), in order.
+        base_overrides: this grid's base overrides.
+        eval_meta: this grid's evaluation (default: 100 episodes of ``paper``, seed 0).
+
+    Returns:
+        The first qualifying run folder, or ``None``.
+    """
+    from drmpc.config_io import to_dict
+
+    meta = dict(eval_meta or _eval_meta("paper", 100, 0))
+    wanted = to_dict(spec_config(spec, base_overrides))
+    yardstick = _reward_yardstick(base_overrides)
+    for src in map(Path, sources):
+        grid = _read_json(src / GRID_FILE)
+        if grid is None or not (src / "runs").is_dir():
+            continue
+        try:
+            if _reward_yardstick(grid.get("base_overrides") or {}) != yardstick:
+                continue
+        except (ValueError, TypeError):  # a grid.json this version cannot read
+            continue
+        for run in sorted((src / "runs").iterdir()):
+            saved = _read_json(run / "config.json")
+            if saved is None or not (run / "final.pt").is_file():
+                continue
+            if not _eval_matches(run, meta) or (run / REUSED_FILE).is_file():
+                continue  # a copy's original is found in its own grid
+            try:
+                if _config_diff(saved, wanted):
+                    continue
+            except ValueError:
+                continue
+            return run
+    return None
+
+
+_NOT_COPIED = (CHECKPOINT_FILE, ERROR_FILE, REUSED_FILE)
+
+
+def _reuse_run(spec: RunSpec, source: Path, path: Path) -> RunResult:
+    """Copy a complete run's outputs into ``path`` (the completing files last)."""
+    outputs = {
+        str(p.relative_to(source)): p.read_bytes()
+        for p in sorted(source.rglob("*"))
+        if p.is_file()
+        and not p.name.startswith(".")
+        and p.name not in _NOT_COPIED
+        # Intermediate snapshots are local state, as in the grid they come from.
+        and not (p.name.startswith("policy_step") and p.suffix == ".pt")
+    }
+    source_grid = _read_json(source.parent.parent / GRID_FILE) or {}
+    note = {"source": str(source), "grid": source_grid.get("name"), "run_id": source.name}
+    outputs[REUSED_FILE] = (json.dumps(note, indent=2) + "\n").encode()
+    _write_outputs(path, outputs, failed=False)
+    return RunResult(spec.run_id, spec.name, path, "reused")
+
+
 def available_cores() -> int:
     """CPU cores this process may use."""
     try:
@@ -525,6 +612,7 @@ def run_grid(
     base_overrides: Mapping[str, Any] | None = None,
     ray_address: str | None = None,
     ray_cpus: int = 1,
+    reuse: Sequence[str | Path] = (),
     verbose: bool = True,
     on_result: Callable[[RunResult], None] | None = None,
 ) -> GridResult:
@@ -551,6 +639,9 @@ def run_grid(
             (``ray.init`` was called), that connection is used and left open. See the module
             docstring for where the files go.
         ray_cpus: CPUs each Ray task reserves, and its torch and OpenMP threads.
+        reuse: other grid folders whose complete runs may stand in for runs of this grid
+            that have not started (see :func:`find_reusable`); a copy is recorded in the
+            run's ``reused.json`` and its training time stays the source grid's.
         verbose: progress lines on stderr.
         on_result: called in this process with each run's result as it arrives.
 
@@ -558,7 +649,8 @@ def run_grid(
         Each run's and baseline's result; failures are in :attr:`GridResult.failed`.
 
     Raises:
-        ValueError: bad arguments, or a run folder that holds a run of another config.
+        ValueError: bad arguments, a run folder that holds a run of another config, or a
+            ``reuse`` folder that holds no grid or is this grid's own.
         RuntimeError: ``ray_address`` given, and Ray is not installed or cannot connect.
     """
     from drmpc.config_io import to_dict
@@ -575,6 +667,12 @@ def run_grid(
     if dupes:
         raise ValueError(f"the grid has the run {dupes[0]} twice")
     root = Path(root)
+    sources = [Path(r) for r in reuse]
+    for src in sources:
+        if not (src / GRID_FILE).is_file():
+            raise ValueError(f"reuse folder {src} holds no grid ({GRID_FILE} missing)")
+        if root.exists() and src.resolve() == root.resolve():
+            raise ValueError(f"reuse folder {src} is this grid's own folder")
     eval_meta = _eval_meta(eval_scenario, eval_episodes, eval_seed)
     say: Callable[[str], None] = (
         (lambda m: print(m, file=sys.stderr, flush=True)) if verbose else (lambda m: None)
@@ -589,9 +687,15 @@ def run_grid(
             done[b] = RunResult(b, b, path, "skipped")
         else:
             jobs.append(_Job(b, b, path, "baseline", b, None, base_env, eval_meta, verbose))
+    copies: list[tuple[RunSpec, Path]] = []
     for spec in specs:
         job, result = _plan_run(spec, root, base_overrides, eval_meta, verbose)
-        if job is not None:
+        source = None
+        if job is not None and job.action == "fresh" and sources:
+            source = find_reusable(spec, sources, base_overrides, eval_meta)
+        if source is not None:
+            copies.append((spec, source))
+        elif job is not None:
             jobs.append(job)
         if result is not None:
             done[spec.run_id] = result
@@ -610,11 +714,16 @@ def run_grid(
     write = functools.partial(
         _write_grid_json, root, name, specs, baselines, eval_meta, base_overrides, backend
     )
+    for spec, source in copies:
+        done[spec.run_id] = _reuse_run(spec, source, root / "runs" / spec.run_id)
+        say(f"{name}: {spec.run_id} reused from {source} (same config and evaluation)")
     write(done)
     todo = {j.action for j in jobs}
     say(
         f"{name}: {len(specs)} runs, {len(baselines)} baselines in {root}; "
-        f"{len(done)} complete, {len(jobs)} to do"
+        f"{len(done)} complete"
+        + (f" ({len(copies)} reused)" if copies else "")
+        + f", {len(jobs)} to do"
         + (f" ({', '.join(sorted(todo))})" if todo else "")
     )
     for r in done.values():
@@ -658,9 +767,9 @@ class RunStatus:
             no matching evaluation), ``resumable`` (a checkpoint to continue from),
             ``started`` (training time recorded but no checkpoint yet: running now, or
             killed before its first checkpoint), ``not started``, ``failed`` (its last
-            attempt raised; ``detail`` says how) or
-            ``conflict`` (the folder holds a run of another config; ``detail`` names the
-            field).
+            attempt raised; ``detail`` says how), ``to reuse`` (another grid holds this
+            very run; ``detail`` names it) or ``conflict`` (the folder holds a run of
+            another config; ``detail`` names the field).
         step: data steps safely done (the checkpoint's step; ``steps`` once trained).
         logged_step: the last step in ``timing.json`` (ahead of ``step`` while a run is
             training, or where a killed session stopped).
@@ -670,7 +779,8 @@ class RunStatus:
             before it has one, at the median pace of the grid's other runs; ``None`` when
             nothing is known.
         sr: the evaluation's success rate, when evaluated.
-        detail: the error or conflict, one line.
+        detail: the error or conflict, one line; for a run copied from another grid,
+            ``reused from <folder>``.
     """
 
     run_id: str
@@ -704,6 +814,7 @@ def grid_status(
     eval_seed: int = 0,
     baselines: Sequence[str] = (),
     base_overrides: Mapping[str, Any] | None = None,
+    reuse: Sequence[str | Path] = (),
 ) -> list[RunStatus]:
     """What :func:`run_grid` with the same arguments would find, and how long the rest takes.
 
@@ -718,6 +829,8 @@ def grid_status(
         eval_seed: as for :func:`run_grid`.
         baselines: as for :func:`run_grid`.
         base_overrides: as for :func:`run_grid`.
+        reuse: as for :func:`run_grid`: a run that a call with it would copy is
+            ``to reuse``, and its ``detail`` names the source.
 
     Returns:
         One status per baseline, then per run, in grid order.
@@ -745,7 +858,14 @@ def grid_status(
         action = "skipped" if job is None else job.action
         error = path / ERROR_FILE
         detail = error.read_text().splitlines()[0] if error.is_file() else ""
-        if action in ("skipped", "evaluate"):
+        if action == "fresh" and reuse:
+            source = find_reusable(spec, reuse, base_overrides, meta)
+            if source is not None:
+                action, detail = "reuse", f"from {source}"
+        note = _read_json(path / REUSED_FILE)
+        if action == "skipped" and note is not None:
+            detail = f"reused from {note.get('source')}"
+        if action in ("skipped", "evaluate", "reuse"):
             step = spec.steps
         elif action == "resume":
             step = _checkpoint_step(path / "checkpoint.pt")
@@ -756,8 +876,9 @@ def grid_status(
             "evaluate": "to evaluate",
             "resume": "resumable",
             "fresh": "started" if timed_steps > 0 else "not started",
+            "reuse": "to reuse",
         }[action]
-        if detail and state != "complete":
+        if detail and state not in ("complete", "to reuse"):
             state = "failed"
         raw.append((spec, state, step, timed_steps, seconds, pace, detail))
     paces = sorted(p for *_, p, _ in raw if p is not None)
@@ -798,7 +919,6 @@ def _run_pool(jobs: list[_Job], workers: int, record: Callable[[RunResult], None
 
 
 # ------------------------------------------------------------------------------- Ray
-CHECKPOINT_FILE = "checkpoint.pt"
 
 
 def _connect_ray(ray: Any, address: str) -> bool:

@@ -28,7 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from drmpc.eval.curves import EARLY_SPANS
-from drmpc.experiments.grid import EVAL_FILE, GRID_FILE, TIMING_FILE
+from drmpc.experiments.grid import EVAL_FILE, GRID_FILE, REUSED_FILE, TIMING_FILE
 
 COLUMNS = (
     ("sr", "SR ↑"),
@@ -97,7 +97,8 @@ class TableFiles:
         json: ``<name>.json``.
         curves: ``<name>_curves.png``, ``None`` when no run is complete.
         text: the Markdown table.
-        train_seconds: training wall time summed over the complete runs.
+        train_seconds: training wall time summed over the complete runs, except those
+            copied from other grids (their time was spent there).
     """
 
     markdown: Path
@@ -138,6 +139,15 @@ def run_train_seconds(run_dir: str | Path) -> float | None:
         return float(last["step"]) / float(last["time/steps_per_second"])
     except (OSError, ValueError, KeyError, StopIteration, ZeroDivisionError):
         return None
+
+
+def reused_source(run_dir: str | Path) -> str | None:
+    """The run folder a run was copied from (its ``reused.json``), ``None`` if trained here."""
+    try:
+        note = json.loads((Path(run_dir) / REUSED_FILE).read_text())
+    except (OSError, ValueError):
+        return None
+    return str(note.get("source")) if isinstance(note, dict) else None
 
 
 def collect_rows(root: str | Path) -> list[TableRow]:
@@ -384,8 +394,10 @@ def write_tables(root: str | Path, name: str | None = None) -> TableFiles:
     grid = load_grid(root)
     name = name or str(grid.get("name") or "grid")
     rows = collect_rows(root)
-    total = sum(r.train_seconds for r in rows)
-    n_runs = sum(r.runs for r in rows if r.run_dirs)
+    copied = {d: src for r in rows for d in r.run_dirs if (src := reused_source(d)) is not None}
+    copied_seconds = sum(run_train_seconds(d) or 0.0 for d in copied)
+    total = sum(r.train_seconds for r in rows) - copied_seconds
+    n_runs = sum(r.runs for r in rows if r.run_dirs) - len(copied)
     ev = grid.get("evaluation", {})
     steps = sorted({int(r["steps"]) for r in grid.get("runs", [])})
     notes = [
@@ -396,7 +408,15 @@ def write_tables(root: str | Path, name: str | None = None) -> TableFiles:
         f"{ev.get('episodes', '?')} episode{'' if ev.get('episodes') == 1 else 's'} of "
         f"`{ev.get('scenario', '?')}` "
         f"(evaluation seed {ev.get('seed', '?')}).",
-        f"Training wall time: {format_duration(total)} summed over {n_runs} complete runs.",
+        f"Training wall time: {format_duration(total)} summed over {n_runs} complete runs"
+        + (
+            f", not counting {len(copied)} copied from other grids "
+            f"({format_duration(copied_seconds)} of training there): "
+            + ", ".join(f"{d.name} from {src}" for d, src in copied.items())
+            if copied
+            else ""
+        )
+        + ".",
     ]
     shown = [r for r in rows if r.runs > 0]
     partial = [f"{r.label} ({r.runs}/{r.expected})" for r in shown if r.runs < r.expected]
@@ -417,6 +437,7 @@ def write_tables(root: str | Path, name: str | None = None) -> TableFiles:
         {
             "name": name,
             "train_seconds": total,
+            "reused": {str(d.relative_to(root)): src for d, src in copied.items()},
             "rows": [
                 {
                     "name": r.name,

@@ -505,3 +505,29 @@ def test_reuse_needs_the_same_config_evaluation_and_reward_yardstick(table1, tmp
         run_grid([spec], tmp_path / "g", reuse=[tmp_path], verbose=False)
     with pytest.raises(ValueError, match="this grid's own folder"):
         run_grid([spec], t1, reuse=[t1], verbose=False)
+
+
+def test_a_run_another_process_is_working_on_is_left_alone_and_shown_running(tmp_path):
+    import contextlib
+    import os
+
+    from drmpc.experiments.grid import _lock_run
+
+    spec = RunSpec("base", "dr-mpc", 0, STEPS)
+    path = tmp_path / "runs" / spec.run_id
+    with contextlib.ExitStack() as other:
+        # flock locks belong to open files: this one stands for a second grid process.
+        assert _lock_run(path, other) is None
+        (path / "timing.json").write_text('{"train_seconds": 2.0, "step": 10}')
+        (status,) = grid_status([spec], tmp_path, base_overrides=FAST)
+        assert (status.state, status.step, status.logged_step) == ("running", 0, 10)
+        result = run_grid([spec], tmp_path, workers=0, base_overrides=FAST, verbose=False)
+        (r,) = result.runs
+        assert (r.status, r.error) == ("busy", f"running in another process (pid {os.getpid()})")
+        assert result.failed == ()
+        assert sorted(p.name for p in path.iterdir()) == [".lock", "timing.json"]
+        grid = json.loads((tmp_path / "grid.json").read_text())
+        assert grid["runs"][0]["status"] == "pending"
+    # Released (the process ended): the run is free again.
+    (status,) = grid_status([spec], tmp_path, base_overrides=FAST)
+    assert status.state == "started"

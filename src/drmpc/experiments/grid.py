@@ -122,7 +122,8 @@ class RunResult:
         path: the run (or baseline) folder.
         status: ``trained`` (from scratch), ``resumed`` (from its checkpoint), ``evaluated``
             (training was complete, only the evaluation ran), ``skipped`` (complete),
-            ``reused`` (copied from another grid's identical run) or ``failed``.
+            ``reused`` (copied from another grid's identical run), ``busy`` (left alone:
+            another process is working on it) or ``failed``.
         train_seconds: wall time of this call's training, ``None`` when none ran.
         eval_seconds: wall time of this call's evaluation, ``None`` when none ran.
         error: the one-line error of a failed run.
@@ -580,6 +581,53 @@ def _reuse_run(spec: RunSpec, source: Path, path: Path) -> RunResult:
     return RunResult(spec.run_id, spec.name, path, "reused")
 
 
+LOCK_FILE = ".lock"
+"""In a run (or baseline) folder: locked (``flock``) by the process working on it."""
+
+
+def _lock_run(path: Path, held: contextlib.ExitStack) -> str | None:
+    """Lock ``path`` for the life of ``held``; who holds it, if another process does.
+
+    Returns ``None`` once locked (or where ``fcntl`` does not exist, as on Windows, and so
+    nothing is locked), else a description of the owner (``pid N``).
+    """
+    try:
+        import fcntl
+    except ImportError:
+        return None
+    path.mkdir(parents=True, exist_ok=True)
+    fd = os.open(path / LOCK_FILE, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        owner = os.pread(fd, 64, 0).decode(errors="replace").strip()
+        os.close(fd)
+        return f"pid {owner}" if owner.isdigit() else "another process"
+    os.ftruncate(fd, 0)
+    os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+    held.callback(os.close, fd)  # closing the file releases the lock
+    return None
+
+
+def _is_locked(path: Path) -> bool:
+    """Whether another process holds ``path``'s lock (read-only: nothing is created)."""
+    try:
+        import fcntl
+    except ImportError:
+        return False
+    try:
+        fd = os.open(path / LOCK_FILE, os.O_RDONLY)
+    except OSError:
+        return False
+    try:
+        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+    except OSError:
+        return True
+    finally:
+        os.close(fd)
+    return False
+
+
 def available_cores() -> int:
     """CPU cores this process may use."""
     try:
@@ -702,54 +750,77 @@ def run_grid(
 
     # Connected before anything is written, so that a bad address leaves no grid folder.
     started_ray = bool(jobs) and ray_address is not None and _connect_ray(ray, ray_address)
-    old = _read_json(root / GRID_FILE) or {}
-    if (old.get("runs") or old.get("baselines")) and not _same_grid(
-        old, name, eval_meta, base_overrides
-    ):
-        say(
-            f"{name}: {root / GRID_FILE} listed a grid of another name, evaluation or base "
-            "overrides; its runs are not in this grid's tables"
+    with contextlib.ExitStack() as held:
+        # Each run folder is locked for the whole call, so that a second grid process on
+        # the same folder (a command started twice, two parts that overlap) leaves a run
+        # in training alone instead of resuming it from the same checkpoint beside it.
+        def claim(run_id: str, name: str, path: Path) -> bool:
+            owner = _lock_run(path, held)
+            if owner is None:
+                return True
+            done[run_id] = RunResult(
+                run_id, name, path, "busy", error=f"running in another process ({owner})"
+            )
+            return False
+
+        jobs = [j for j in jobs if claim(j.run_id, j.name, j.path)]
+        copies = [
+            (spec, src)
+            for spec, src in copies
+            if claim(spec.run_id, spec.name, root / "runs" / spec.run_id)
+        ]
+        busy = [r for r in done.values() if r.status == "busy"]
+        old = _read_json(root / GRID_FILE) or {}
+        if (old.get("runs") or old.get("baselines")) and not _same_grid(
+            old, name, eval_meta, base_overrides
+        ):
+            say(
+                f"{name}: {root / GRID_FILE} listed a grid of another name, evaluation or base "
+                "overrides; its runs are not in this grid's tables"
+            )
+        backend = f"ray {ray_address}" if ray_address is not None else f"{workers} local workers"
+        write = functools.partial(
+            _write_grid_json, root, name, specs, baselines, eval_meta, base_overrides, backend
         )
-    backend = f"ray {ray_address}" if ray_address is not None else f"{workers} local workers"
-    write = functools.partial(
-        _write_grid_json, root, name, specs, baselines, eval_meta, base_overrides, backend
-    )
-    for spec, source in copies:
-        done[spec.run_id] = _reuse_run(spec, source, root / "runs" / spec.run_id)
-        say(f"{name}: {spec.run_id} reused from {source} (same config and evaluation)")
-    write(done)
-    todo = {j.action for j in jobs}
-    say(
-        f"{name}: {len(specs)} runs, {len(baselines)} baselines in {root}; "
-        f"{len(done)} complete"
-        + (f" ({len(copies)} reused)" if copies else "")
-        + f", {len(jobs)} to do"
-        + (f" ({', '.join(sorted(todo))})" if todo else "")
-    )
-    for r in done.values():
-        if on_result is not None:
-            on_result(r)
-
-    def record(r: RunResult) -> None:
-        done[r.run_id] = r
-        if on_result is not None:
-            on_result(r)
+        for spec, source in copies:
+            done[spec.run_id] = _reuse_run(spec, source, root / "runs" / spec.run_id)
+            say(f"{name}: {spec.run_id} reused from {source} (same config and evaluation)")
         write(done)
+        todo = {j.action for j in jobs}
+        say(
+            f"{name}: {len(specs)} runs, {len(baselines)} baselines in {root}; "
+            f"{sum(r.status != 'busy' for r in done.values())} complete"
+            + (f" ({len(copies)} reused)" if copies else "")
+            + f", {len(jobs)} to do"
+            + (f" ({', '.join(sorted(todo))})" if todo else "")
+            + (f", {len(busy)} running in another process" if busy else "")
+        )
+        for r in done.values():
+            if on_result is not None:
+                on_result(r)
 
-    if ray is not None and jobs:
-        try:
-            _run_ray(ray, jobs, ray_cpus, record)
-        finally:
-            if started_ray:
-                ray.shutdown()
-    elif workers == 0:
-        for job in jobs:
-            record(_execute(job))
-    elif jobs:
-        _run_pool(jobs, workers, record)
-    for r in done.values():
-        if r.status == "failed":
-            say(f"{name}: {r.run_id} failed: {r.error} (details in {r.path / ERROR_FILE})")
+        def record(r: RunResult) -> None:
+            done[r.run_id] = r
+            if on_result is not None:
+                on_result(r)
+            write(done)
+
+        if ray is not None and jobs:
+            try:
+                _run_ray(ray, jobs, ray_cpus, record)
+            finally:
+                if started_ray:
+                    ray.shutdown()
+        elif workers == 0:
+            for job in jobs:
+                record(_execute(job))
+        elif jobs:
+            _run_pool(jobs, workers, record)
+        for r in done.values():
+            if r.status == "failed":
+                say(f"{name}: {r.run_id} failed: {r.error} (details in {r.path / ERROR_FILE})")
+            elif r.status == "busy":
+                say(f"{name}: {r.run_id} skipped: {r.error}")
     return GridResult(
         root,
         tuple(done[s.run_id] for s in specs),
@@ -764,9 +835,10 @@ class RunStatus:
     Attributes:
         run_id: ``<name>-seed<k>`` for runs, the policy name for baselines.
         state: ``complete`` (trained and evaluated for this grid), ``to evaluate`` (trained,
-            no matching evaluation), ``resumable`` (a checkpoint to continue from),
-            ``started`` (training time recorded but no checkpoint yet: running now, or
-            killed before its first checkpoint), ``not started``, ``failed`` (its last
+            no matching evaluation), ``running`` (a grid process is working on it now),
+            ``resumable`` (a checkpoint to continue from), ``started`` (training time
+            recorded but no checkpoint yet: killed before its first checkpoint, or run by
+            a process of an older version that takes no lock), ``not started``, ``failed`` (its last
             attempt raised; ``detail`` says how), ``to reuse`` (another grid holds this
             very run; ``detail`` names it) or ``conflict`` (the folder holds a run of
             another config; ``detail`` names the field).
@@ -856,6 +928,8 @@ def grid_status(
             raw.append((spec, "conflict", 0, timed_steps, seconds, pace, _one_line(exc)))
             continue
         action = "skipped" if job is None else job.action
+        if action != "skipped" and _is_locked(path):
+            action = "running"
         error = path / ERROR_FILE
         detail = error.read_text().splitlines()[0] if error.is_file() else ""
         if action == "fresh" and reuse:
@@ -867,8 +941,8 @@ def grid_status(
             detail = f"reused from {note.get('source')}"
         if action in ("skipped", "evaluate", "reuse"):
             step = spec.steps
-        elif action == "resume":
-            step = _checkpoint_step(path / "checkpoint.pt")
+        elif action in ("resume", "running") and (path / CHECKPOINT_FILE).is_file():
+            step = _checkpoint_step(path / CHECKPOINT_FILE)
         else:
             step = 0
         state = {
@@ -877,8 +951,9 @@ def grid_status(
             "resume": "resumable",
             "fresh": "started" if timed_steps > 0 else "not started",
             "reuse": "to reuse",
+            "running": "running",
         }[action]
-        if detail and state not in ("complete", "to reuse"):
+        if detail and state not in ("complete", "to reuse", "running"):
             state = "failed"
         raw.append((spec, state, step, timed_steps, seconds, pace, detail))
     paces = sorted(p for *_, p, _ in raw if p is not None)
@@ -1090,8 +1165,16 @@ def _write_grid_json(
     """
     from drmpc.rl.io import atomic_write_json
 
+    old = _read_json(root / GRID_FILE) or {}
+    same = _same_grid(old, name, eval_meta, base_overrides)
+    before = {r.get("run_id"): r for r in old.get("runs", [])} if same else {}
+
     def status(key: str) -> dict[str, Any]:
         r = results.get(key)
+        if r is not None and r.status == "busy":
+            # The process running it records its status; keep what it wrote.
+            kept = before.get(key, {})
+            return {k: kept[k] for k in ("status", "error") if k in kept} or {"status": "pending"}
         if r is None:
             return {"status": "pending"}
         out: dict[str, Any] = {"status": r.status}
@@ -1113,8 +1196,7 @@ def _write_grid_json(
         for s in specs
     ]
     bases = [{"name": b, "path": f"baselines/{b}", **status(b)} for b in baselines]
-    old = _read_json(root / GRID_FILE) or {}
-    if _same_grid(old, name, eval_meta, base_overrides):
+    if same:
         ids = {r["run_id"] for r in runs}
         runs = [r for r in old.get("runs", []) if r.get("run_id") not in ids] + runs
         names = set(baselines)

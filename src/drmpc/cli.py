@@ -267,7 +267,9 @@ def _train_offline(args: argparse.Namespace) -> int:
 def _cmd_plot(args: argparse.Namespace) -> int:
     from drmpc.eval.curves import plot_training_curves
 
-    out = plot_training_curves(args.runs, args.out)
+    if args.smooth < 0:
+        raise CLIError(f"--smooth must be at least 0, got {args.smooth}")
+    out = plot_training_curves(args.runs, args.out, args.smooth)
     _eprint(f"wrote {out}")
     return 0
 
@@ -532,6 +534,14 @@ def build_parser(with_train_options: bool = True) -> argparse.ArgumentParser:
     pl = sub.add_parser("plot", help="training curves of run folders as a PNG")
     pl.add_argument("runs", nargs="+", help="run folders written by drmpc train")
     pl.add_argument("--out", default="training_curves.png", help="PNG file to write")
+    pl.add_argument(
+        "--smooth",
+        type=int,
+        default=2_500,
+        metavar="STEPS",
+        help="pool the reward and outcome rates over the last STEPS data steps at each point "
+        "(default 2500: five 500-step windows; 0: each window alone)",
+    )
     pl.set_defaults(func=_cmd_plot)
     from drmpc.actor_learner_cli import add_subcommands
 

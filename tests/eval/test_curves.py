@@ -81,6 +81,25 @@ def test_reward_total_curve_is_the_running_sum_at_window_ends(tmp_path):
     assert plot_training_curves([run], tmp_path / "fig.png").stat().st_size > 10_000
 
 
+def test_smoothing_pools_the_last_non_overlapping_windows(tmp_path):
+    run = write_run(tmp_path / "a", [(-10.0, 1, 0), (-20.0, 0, 2), (-5.0, 3, 1)])
+    _, raw = load_run(run)
+    _, two = load_run(run, smooth_steps=200)
+    ends = raw["step"] % 100 == 0  # the window-end records; the others are the 99s
+    np.testing.assert_array_equal(raw["rate/success"][ends], [1.0, 0.0, 0.75])
+    # Pooled counts over ended episodes, not a mean of the windows' rates:
+    # (1 + 0) / (1 + 2) at 200 and (0 + 3) / (2 + 4) at 300.
+    np.testing.assert_allclose(two["rate/success"][ends], [1.0, 1 / 3, 0.5])
+    np.testing.assert_allclose(two["rate/safety_human"][ends], [0.0, 2 / 3, 0.5])
+    np.testing.assert_allclose(two["rollout/reward_sum"][ends], [-10.0, -15.0, -12.5])
+    # The running sum and the unsmoothed keys are the same either way.
+    np.testing.assert_array_equal(two["rollout/reward_total"], raw["rollout/reward_total"])
+    _, same = load_run(run, smooth_steps=150)  # under two windows: one window alone
+    np.testing.assert_array_equal(same["rate/success"], raw["rate/success"])
+    out = plot_training_curves([run], tmp_path / "fig.png", smooth_steps=200)
+    assert out.stat().st_size > 10_000
+
+
 def test_a_run_without_a_readable_log_is_named_not_fatal(tmp_path):
     good = write_run(tmp_path / "m-seed0", [(-100.0, 1, 1)], window=5000)
     bad = write_run(tmp_path / "m-seed1", [(-300.0, 2, 0)], window=5000)
@@ -92,3 +111,15 @@ def test_a_run_without_a_readable_log_is_named_not_fatal(tmp_path):
     md = format_returns([row], returns)
     assert "| DR-MPC | -100 | - | -100 | - | 50% | 1/2 |" in md
     assert "Left out, no training return from the log: m-seed1 (" in md
+
+
+def test_plot_command_writes_the_figure_and_rejects_a_negative_span(tmp_path, capsys):
+    from drmpc.cli import main
+
+    run = write_run(tmp_path / "a", [(-10.0, 1, 0), (-20.0, 0, 2)])
+    out = tmp_path / "fig.png"
+    assert main(["plot", str(run), "--out", str(out), "--smooth", "0"]) == 0
+    assert out.stat().st_size > 10_000
+    assert main(["plot", str(run), "--out", str(out), "--smooth", "-5"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert "--smooth must be at least 0, got -5" in err

@@ -59,30 +59,64 @@ def _window_ends(steps: np.ndarray, window: int) -> tuple[np.ndarray, int | None
     return at_ends, None
 
 
-def load_run(run_dir: str | Path) -> tuple[str, dict[str, np.ndarray]]:
+SMOOTH_STEPS = 2_500
+"""Default span of the figure's pooled reward and outcome rates: five 500-step windows, so
+that a rate counts 30-50 episodes instead of 5-10 (one window's)."""
+
+
+def load_run(run_dir: str | Path, smooth_steps: int = 0) -> tuple[str, dict[str, np.ndarray]]:
     """A run's model name and its metrics as arrays keyed by metric name (plus ``step``).
 
     Adds ``rate/<outcome>`` (share of the window's ended episodes) and
     ``rollout/reward_total`` (reward summed since the start, at the records ending each
     non-overlapping window; NaN at the others).
+
+    Args:
+        run_dir: a training run's folder.
+        smooth_steps: when above the run's window, pool the last ``smooth_steps //
+            window`` non-overlapping windows at each record: ``rollout/reward_sum`` becomes
+            their mean reward per window and each rate their outcome counts over their
+            ended episodes (fewer windows at the start of the log). Other metrics are kept.
     """
     train, rows = _read_run(run_dir)
+    window = int(train.get("window", 500))
     keys = sorted({k for r in rows for k in r})
     data = {k: np.array([r.get(k, np.nan) for r in rows], dtype=np.float64) for k in keys}
-    ended = sum(data.get(f"outcomes/{o}", 0.0) for o in OUTCOME_KEYS)
+    n = max(1, smooth_steps // window)
+    # pool[i, j]: record j ends one of the n non-overlapping windows that end by record i
+    lag = data["step"][:, None] - data["step"][None, :]
+    pool = ((lag >= 0) & (lag < n * window) & (lag % window == 0)).astype(np.float64)
+    none = np.zeros(len(rows))
+    counts = {o: pool @ np.nan_to_num(data.get(f"outcomes/{o}", none)) for o in OUTCOME_KEYS}
+    ended = sum(counts.values())
     for o in RATE_KEYS:
         with np.errstate(invalid="ignore", divide="ignore"):
-            data[f"rate/{o}"] = np.where(ended > 0, data[f"outcomes/{o}"] / ended, np.nan)
+            data[f"rate/{o}"] = np.where(ended > 0, counts[o] / ended, np.nan)
     if "rollout/reward_sum" in data:
-        ends, _ = _window_ends(data["step"], int(train.get("window", 500)))
+        reward = data["rollout/reward_sum"]
+        ends, _ = _window_ends(data["step"], window)
         total = np.full(data["step"].shape, np.nan)
-        total[ends] = np.cumsum(data["rollout/reward_sum"][ends])
+        total[ends] = np.cumsum(reward[ends])
         data["rollout/reward_total"] = total
+        if n > 1:
+            have = pool * np.isfinite(reward)[None, :]
+            with np.errstate(invalid="ignore", divide="ignore"):
+                data["rollout/reward_sum"] = (have @ np.nan_to_num(reward)) / have.sum(axis=1)
     return str(train["model"]), data
 
 
-def plot_training_curves(run_dirs: Sequence[str | Path], out: str | Path) -> Path:
-    """Write the training-curve figure of ``run_dirs`` to ``out`` (PNG)."""
+def plot_training_curves(
+    run_dirs: Sequence[str | Path], out: str | Path, smooth_steps: int = SMOOTH_STEPS
+) -> Path:
+    """Write the training-curve figure of ``run_dirs`` to ``out`` (PNG).
+
+    Args:
+        run_dirs: training run folders; runs of the same model are one line (their mean)
+            with a band of one standard deviation.
+        out: the PNG to write.
+        smooth_steps: span the reward and rate panels pool (see :func:`load_run`); ``0``
+            or one window: each window alone.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -90,14 +124,15 @@ def plot_training_curves(run_dirs: Sequence[str | Path], out: str | Path) -> Pat
 
     by_model: dict[str, list[dict[str, np.ndarray]]] = defaultdict(list)
     for d in run_dirs:
-        model, data = load_run(d)
+        model, data = load_run(d, smooth_steps)
         by_model[model].append(data)
+    pooled = f" (last {smooth_steps:,} steps)" if smooth_steps > 500 else ""
     panels = [
-        ("rollout/reward_sum", "reward per 500 steps"),
+        ("rollout/reward_sum", "reward per 500 steps" + pooled.replace("(", "(mean, ")),
         ("rollout/reward_total", "reward summed since the start"),
-        ("rate/success", "success rate"),
-        ("rate/safety_human", "safety-human raise rate"),
-        ("rate/safety_corridor", "safety-corridor raise rate"),
+        ("rate/success", "success rate" + pooled),
+        ("rate/safety_human", "safety-human raise rate" + pooled),
+        ("rate/safety_corridor", "safety-corridor raise rate" + pooled),
         ("ood/in_distribution_fraction", "in-distribution fraction"),
         ("policy/alpha_mean", "mean alpha"),
         ("policy/tanh_beta", "tanh(beta)"),

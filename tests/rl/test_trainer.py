@@ -149,3 +149,54 @@ def test_training_curve_figure(tmp_path):
     assert out.stat().st_size > 10_000
     with pytest.raises(FileNotFoundError, match="config.json"):
         load_run(tmp_path)
+
+
+def test_cvmm_counts_ask_the_counterfactual_at_every_override(tmp_path, monkeypatch):
+    from drmpc.rl.trainer import CVMM_COUNTS, Rolling
+
+    asked = []
+    real = PathCrowdEnv.counterfactual_human_check
+
+    def spy(self, action):
+        out = real(self, action)
+        asked.append((np.array(action, dtype=np.float64), out[0]))
+        return out
+
+    monkeypatch.setattr(PathCrowdEnv, "counterfactual_human_check", spy)
+    # People standing on the path: the check must step in on the way past them.
+    scenario = tmp_path / "standing.yaml"
+    scenario.write_text(
+        json.dumps(
+            {"path": [[0, 0], [6, 0]], "humans": {"count": 2, "static": [[1.2, 0.05], [3.0, -0.1]]}}
+        )
+    )
+    cfg = small("dr-mpc-ood", steps=40, scenario=str(scenario))
+    trainer = Trainer(cfg, tmp_path / "a", progress=False)
+    trainer.run()
+    last = read_metrics(tmp_path / "a/metrics.jsonl")[-1]
+    assert last["step"] == 40  # the 40-step window holds the whole run
+    triggers = last["ood/cvmm_triggers"]
+    assert triggers == round(40 * last["ood/override_fraction"]) > 0
+    # Two questions per override: the policy's own action, then the executed one.
+    assert len(asked) == 2 * triggers
+    policy, heuristic = [a[1] for a in asked[0::2]], [a[1] for a in asked[1::2]]
+    assert last["ood/cvmm_trigger_drmpc_raise"] == sum(policy)
+    assert last["ood/heuristic_raise"] == sum(heuristic)
+    assert last["ood/heuristic_raise_drmpc_raise"] == sum(
+        p and h for p, h in zip(policy, heuristic, strict=True)
+    )
+    # The executed action is a backup of the heuristic, never the policy's own.
+    backups = trainer.heuristic.backup_actions
+    for (a, _), (b, _) in zip(asked[0::2], asked[1::2], strict=True):
+        assert not np.allclose(a, b)
+        assert np.isclose(backups, b, atol=1e-6).all(axis=1).any()
+
+    # A checkpoint from before the counts resumes with zeros for its steps.
+    old = Rolling(4)
+    old.in_dist.extend([1.0, 0.0])
+    old.overridden.extend([0.0, 1.0])
+    state = old.state_dict()
+    del state["cvmm"]
+    fresh = Rolling(4)
+    fresh.load_state_dict(state)
+    assert {k: list(v) for k, v in fresh.cvmm.items()} == {k: [0.0, 0.0] for k in CVMM_COUNTS}

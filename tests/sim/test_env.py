@@ -264,3 +264,34 @@ def test_perception_noise_misses_and_false_detections():
     # Missed detections shorten histories; phantoms add short ones.
     assert on["human_lengths"].mean() < oc["human_lengths"].mean()
     assert noisy.builder.num_slots == clean.builder.num_slots + 4
+
+
+def test_counterfactual_human_check_is_what_the_other_action_would_have_met(tmp_path):
+    from drmpc.sim.snapshot import restore, snapshot
+
+    # ORCA walkers and a person standing on the path, who the robot keeps driving into.
+    f = scenario_file(tmp_path, path=[[0, 0], [8, 0]], humans={"count": 4, "static": [[1.5, 0.0]]})
+    env = PathCrowdEnv(f)
+    cfg = env.config
+    collide = cfg.robot.radius + cfg.crowd.radius
+    raise_at = collide + cfg.termination.human_raise_distance
+    rng = np.random.default_rng(3)
+    env.reset(seed=3)
+    with pytest.raises(RuntimeError, match="needs a step"):
+        env.counterfactual_human_check(np.zeros(2))
+    lo, hi = env.action_space.low, env.action_space.high
+    raised = 0
+    for _ in range(300):
+        action, other = rng.uniform(lo, hi), rng.uniform(lo, hi)
+        action[1] *= 0.2  # mostly ahead, toward the standing person
+        # What `other` really meets: step it, then rewind and step `action` instead.
+        state = snapshot(env)
+        info = env.step(other)[4]
+        nearest = info["min_human_distance"] + collide
+        restore(env, state)
+        *_, terminated, truncated, _ = env.step(action)
+        assert env.counterfactual_human_check(other) == (nearest < raise_at, nearest <= collide)
+        raised += nearest < raise_at
+        if terminated or truncated:
+            env.reset(options={"soft": True})
+    assert 0 < raised < 300  # both answers occur

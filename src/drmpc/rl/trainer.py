@@ -119,6 +119,17 @@ def validate(cfg: ExperimentConfig) -> None:
         raise ValueError(f"train.device is {t.device!r} but no CUDA device is available")
 
 
+CVMM_COUNTS = ("cvmm_trigger_drmpc_raise", "heuristic_raise", "heuristic_raise_drmpc_raise")
+"""Counts per window of the steps where the CVMM check overrode the policy (logged as
+``ood/cvmm_triggers``) and: the policy's own action would have raised the human safety check
+at the next step; the heuristic's action did raise it; both. The paper's measure of the
+check's conservatism (Section VI-C): ``cvmm_trigger_drmpc_raise / cvmm_triggers`` is "21%
+of CVMM triggers result in DR-MPC collisions on the next timestep" early in training, 5% by
+the end; ``heuristic_raise_drmpc_raise / heuristic_raise`` is "when the heuristic policy
+causes a collision, DR-MPC also collides 90% of the time", 3% by the end. The policy's
+action is counterfactual, so it comes from :meth:`PathCrowdEnv.counterfactual_human_check`."""
+
+
 class Rolling:
     """Outcome counts and reward sums over the last ``window`` steps."""
 
@@ -128,6 +139,8 @@ class Rolling:
         self.terms: dict[str, deque[float]] = {k: deque(maxlen=window) for k in REWARD_TERMS}
         self.in_dist: deque[float] = deque(maxlen=window)
         self.overridden: deque[float] = deque(maxlen=window)
+        # Per step, 1.0 where a CVMM override's counterfactual question had that answer.
+        self.cvmm: dict[str, deque[float]] = {k: deque(maxlen=window) for k in CVMM_COUNTS}
 
     def metrics(self) -> dict[str, float]:
         """Counts and sums over the window, under their metric names."""
@@ -140,6 +153,9 @@ class Rolling:
         if self.in_dist:
             out["ood/in_distribution_fraction"] = float(np.mean(self.in_dist))
             out["ood/override_fraction"] = float(np.mean(self.overridden))
+            out["ood/cvmm_triggers"] = float(sum(self.overridden))
+            for k, d in self.cvmm.items():
+                out[f"ood/{k}"] = float(sum(d))
         return out
 
     def state_dict(self) -> dict[str, Any]:
@@ -150,6 +166,7 @@ class Rolling:
             "terms": {k: list(v) for k, v in self.terms.items()},
             "in_dist": list(self.in_dist),
             "overridden": list(self.overridden),
+            "cvmm": {k: list(v) for k, v in self.cvmm.items()},
         }
 
     def load_state_dict(self, r: dict[str, Any]) -> None:
@@ -160,6 +177,11 @@ class Rolling:
             self.terms[k].extend(v)
         self.in_dist.extend(r["in_dist"])
         self.overridden.extend(r["overridden"])
+        # Checkpoints from before the CVMM counts: count from the resume on, aligned with
+        # the other windows by zeros for the steps already in them.
+        cvmm = r.get("cvmm") or {k: [0.0] * len(r["in_dist"]) for k in CVMM_COUNTS}
+        for k, v in cvmm.items():
+            self.cvmm[k].extend(v)
 
 
 def make_heuristic(env_config: EnvConfig, corridor_width: float) -> HeuristicPolicy:
@@ -377,7 +399,8 @@ class Trainer:
         assert self.detector is not None
         refit_ood(self.detector, self.agent, self.buffer)
 
-    def _choose(self, step: int) -> tuple[np.ndarray, Decision]:
+    def _choose(self, step: int) -> tuple[np.ndarray, Decision, bool | None]:
+        """The step's action and decision, and whether CVMM overrode it (``None``: no OOD)."""
         action, decision, in_dist, overridden = choose_action(
             self.agent,
             self.obs,
@@ -389,7 +412,17 @@ class Trainer:
         if in_dist is not None:
             self.rolling.in_dist.append(float(in_dist))
             self.rolling.overridden.append(float(overridden))
-        return action, decision
+        return action, decision, overridden if in_dist is not None else None
+
+    def _count_cvmm(self, overridden: bool, decision: Decision, executed: np.ndarray) -> None:
+        """After an OOD step: the counterfactual answers of :data:`CVMM_COUNTS`."""
+        policy = heuristic = False
+        if overridden:
+            policy = self.env.counterfactual_human_check(decision.action)[0]
+            heuristic = self.env.counterfactual_human_check(executed)[0]
+        answers = (policy, heuristic, policy and heuristic)
+        for k, v in zip(CVMM_COUNTS, answers, strict=True):
+            self.rolling.cvmm[k].append(float(v))
 
     def run(self, on_step: Callable[[int, dict[str, float]], None] | None = None) -> Path:
         """Train to ``cfg.train.steps`` data steps; returns the path of ``final.pt``."""
@@ -411,9 +444,11 @@ class Trainer:
             if self.detector is not None and step % self.cfg.ood.refit_every == 0:
                 self._refit_ood(step)
             te = time.perf_counter()
-            action, decision = self._choose(step)
+            action, decision, overridden = self._choose(step)
             next_obs, reward, terminated, truncated, info = self.env.step(action)
             executed = info["executed_action"]
+            if overridden is not None:
+                self._count_cvmm(overridden, decision, executed)
             self.buffer.add(
                 self.obs,
                 stored_action(self.agent, action, decision, executed),

@@ -197,6 +197,8 @@ class PathCrowdEnv(gym.Env[Observation, np.ndarray]):
         self._robot_trail: deque[FloatArray] = deque(maxlen=cfg.trail_length)
         self._human_trail: deque[FloatArray] = deque(maxlen=cfg.trail_length)
         self._last_action = np.zeros(2)
+        # Robot pose and velocity before the last step, for counterfactual_human_check.
+        self._pre_step: tuple[FloatArray, FloatArray] | None = None
 
     # ------------------------------------------------------------------ properties
     @property
@@ -279,6 +281,7 @@ class PathCrowdEnv(gym.Env[Observation, np.ndarray]):
             raise ValueError(f"action must be two finite numbers (v, w), got {action!r}")
         r = self.config.robot
         a = np.clip(a, [r.v_min, -r.w_max], [r.v_max, r.w_max])
+        self._pre_step = (self._pose.copy(), self._vel.copy())
         executed = self._actuate(a)
         prev_s = self._s
         plan = self._advance_world(executed)
@@ -385,6 +388,7 @@ class PathCrowdEnv(gym.Env[Observation, np.ndarray]):
         self.builder.reset_robot(self._pose)
         self.mpc.reset()
         self._last_action = np.zeros(2)
+        self._pre_step = None
         self._episode.start_s = self._s
         self._robot_trail.append(self._pose[:2].copy())
         self._mpc_result = self._solve_mpc()
@@ -400,18 +404,60 @@ class PathCrowdEnv(gym.Env[Observation, np.ndarray]):
 
     def _actuate(self, command: FloatArray) -> FloatArray:
         """Apply the action delay and acceleration limits to a command."""
-        r = self.config.robot
-        if r.action_delay_steps > 0:
+        if self.config.robot.action_delay_steps > 0:
             self._pending.append(command)
             command = self._pending.popleft()
+        return self._limit_acceleration(command, self._vel)
+
+    def _limit_acceleration(self, command: FloatArray, vel: FloatArray) -> FloatArray:
+        r = self.config.robot
         v, w = float(command[0]), float(command[1])
         if r.max_linear_accel is not None:
             dv = r.max_linear_accel * r.dt
-            v = min(max(v, self._vel[0] - dv), self._vel[0] + dv)
+            v = min(max(v, vel[0] - dv), vel[0] + dv)
         if r.max_angular_accel is not None:
             dw = r.max_angular_accel * r.dt
-            w = min(max(w, self._vel[1] - dw), self._vel[1] + dw)
+            w = min(max(w, vel[1] - dw), vel[1] + dw)
         return np.array([v, w])
+
+    def counterfactual_human_check(self, action: np.ndarray) -> tuple[bool, bool]:
+        """What the last step would have met had ``action`` been sent instead.
+
+        The people planned that step from the state before it (the robot's pose and
+        velocity, not its new command), so their actual moves are also the moves they would
+        have made, and one step of the robot's motion settles the question exactly. This is
+        how the CVMM check's precision is measured (paper Section VI-C: "21% of CVMM
+        triggers result in DR-MPC collisions on the next timestep").
+
+        Args:
+            action: ``(v, w)``, clipped to the action bounds as :meth:`step` clips it.
+
+        Returns:
+            ``(human_raise, human_collision)``: the nearest person's centre closer than the
+            safety raise distance, and within touching distance. With an action delay the
+            command sent at a step runs later, so the answer is the step's own.
+
+        Raises:
+            RuntimeError: no step since the last reset.
+        """
+        if self._pre_step is None:
+            raise RuntimeError("counterfactual_human_check needs a step() since reset()")
+        pose, vel = self._pre_step
+        r = self.config.robot
+        if r.action_delay_steps > 0:
+            executed = self._last_action
+        else:
+            a = np.clip(np.asarray(action, np.float64).reshape(2), [r.v_min, -r.w_max],
+                        [r.v_max, r.w_max])  # fmt: skip
+            executed = self._limit_acceleration(a, vel)
+        x, y, _ = unicycle_arc_scalar(
+            float(pose[0]), float(pose[1]), float(pose[2]), float(executed[0]),
+            float(executed[1]), r.dt,
+        )  # fmt: skip
+        rel = self.humans.positions - np.array([x, y])
+        centre = np.where(self.humans.active, np.hypot(rel[:, 0], rel[:, 1]), np.inf)
+        nearest = float(centre.min()) if centre.size else float("inf")
+        return nearest < self._raise_centre, nearest <= self._collide_centre
 
     def _advance_world(self, executed: FloatArray) -> HumanPlan:
         """One physics step (ref order: humans plan from S, robot moves, humans move)."""

@@ -3,8 +3,21 @@ import json
 import numpy as np
 import pytest
 
-from drmpc.eval.curves import OUTCOME_KEYS, load_run, plot_training_curves, training_return
-from drmpc.experiments.tables import TableRow, format_returns, training_returns
+from drmpc.eval.curves import (
+    CVMM_KEYS,
+    OUTCOME_KEYS,
+    cvmm_check,
+    load_run,
+    plot_training_curves,
+    training_return,
+)
+from drmpc.experiments.tables import (
+    TableRow,
+    cvmm_checks,
+    format_cvmm,
+    format_returns,
+    training_returns,
+)
 
 
 def write_run(folder, windows, window=100, log_every=50):
@@ -123,3 +136,47 @@ def test_plot_command_writes_the_figure_and_rejects_a_negative_span(tmp_path, ca
     assert main(["plot", str(run), "--out", str(out), "--smooth", "-5"]) == 2
     err = capsys.readouterr().err.strip().splitlines()[-1]
     assert "--smooth must be at least 0, got -5" in err
+
+
+def add_cvmm(run, counts):
+    """Give the window-end records of ``run``'s log CVMM counts: one tuple per window."""
+    lines = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
+    ends = [r for r in lines if r["step"] % 100 == 0]
+    assert len(ends) == len(counts)
+    for r, c in zip(ends, counts, strict=True):
+        r.update({f"ood/{k}": v for k, v in zip(CVMM_KEYS, c, strict=True)})
+    for r in lines:
+        if r["step"] % 100:  # half-way records overlap two windows: must not count
+            r.update({f"ood/{k}": 50.0 for k in CVMM_KEYS})
+    (run / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in lines))
+    return run
+
+
+def test_cvmm_check_pools_the_first_and_last_windows_into_the_papers_shares(tmp_path):
+    run = write_run(tmp_path / "m-seed0", [(-1.0, 1, 0)] * 4)
+    assert cvmm_check(run, span=200) is None  # no OOD counts logged
+    # (triggers, policy would raise, heuristic raised, both) per 100-step window
+    add_cvmm(run, [(10, 4, 2, 2), (10, 1, 0, 0), (8, 1, 2, 0), (2, 0, 0, 0)])
+    got = cvmm_check(run, span=200)
+    assert got["cvmm_triggers_first"] == 20 and got["cvmm_triggers_last"] == 10
+    assert got["trigger_raise_first"] == pytest.approx(5 / 20)
+    assert got["trigger_raise_last"] == pytest.approx(1 / 10)
+    assert got["heuristic_raise_raise_first"] == 1.0
+    assert got["heuristic_raise_raise_last"] == 0.0
+    with pytest.raises(ValueError, match="multiple of the 100-step window"):
+        cvmm_check(run, span=150)
+
+    # The tables' span is 10,000 steps: two windows of 5,000 here.
+    busy = write_run(tmp_path / "t-seed0", [(-1.0, 1, 0)] * 4, window=5000)
+    add_cvmm(busy, [(10, 4, 2, 2), (10, 1, 0, 0), (8, 1, 2, 0), (2, 0, 0, 0)])
+    quiet = write_run(tmp_path / "t-seed1", [(-1.0, 1, 0)] * 4, window=5000)
+    add_cvmm(quiet, [(5, 0, 0, 0)] * 4)
+    assert np.isnan(cvmm_check(quiet)["heuristic_raise_raise_first"])
+    row = TableRow("dr-mpc-ood", "DR-MPC w/ OOD", 2, 2, None, (busy, quiet), 0.0)
+    checks = cvmm_checks([row])
+    # The heuristic share has one run (the other never saw a heuristic raise).
+    assert checks["dr-mpc-ood"]["mean"]["heuristic_raise_raise_first"] == 1.0
+    assert checks["dr-mpc-ood"]["ci95"]["heuristic_raise_raise_first"] is None
+    assert checks["dr-mpc-ood"]["mean"]["trigger_raise_first"] == pytest.approx(0.125)
+    md = format_cvmm([row], checks)
+    assert "| DR-MPC w/ OOD | 12% ± 159% | 5% ± 64% | 100% | 0% | 2 |" in md

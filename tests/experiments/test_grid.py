@@ -143,8 +143,14 @@ def test_tiny_table1_grid_end_to_end(table1):
     for label in ("DRL", "Residual DRL", "DR-MPC", "DR-MPC w/ OOD"):
         assert f"| {label} |" in returns
     assert "| ORCA |" not in returns  # baselines do not train
+    # Only the OOD pipeline has a CVMM check to score.
+    cvmm = md.split("**CVMM check**")[1]
+    assert "| DR-MPC w/ OOD |" in cvmm and "| DR-MPC |" not in cvmm
     rows = {r["name"]: r for r in json.loads(files.json.read_text())["rows"]}
     assert rows["orca"]["training_return"] is None
+    assert rows["dr-mpc"]["cvmm_check"] is None
+    check = rows["dr-mpc-ood"]["cvmm_check"]["runs"]["dr-mpc-ood-seed0"]
+    assert check["cvmm_triggers_first"] >= check["cvmm_trigger_drmpc_raise_first"] >= 0
     tr = rows["dr-mpc"]["training_return"]["runs"]["dr-mpc-seed0"]
     assert tr["steps"] == STEPS and tr["episodes"] >= tr["failed"] >= 0
     assert "±" not in md.split("\n\n")[1]  # one seed: values alone

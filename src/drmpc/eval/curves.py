@@ -223,3 +223,66 @@ def training_return(
     out["episodes"] = int(episodes[-1])
     out["failed"] = int(failed[-1])
     return out
+
+
+CVMM_KEYS = (
+    "cvmm_triggers",
+    "cvmm_trigger_drmpc_raise",
+    "heuristic_raise",
+    "heuristic_raise_drmpc_raise",
+)
+"""The trainer's per-window CVMM counts (``ood/<key>``; see ``drmpc.rl.trainer.CVMM_COUNTS``)."""
+
+
+def cvmm_check(run_dir: str | Path, span: int = 10_000) -> dict[str, float] | None:
+    """How often the CVMM check was right to step in, early and late in a run.
+
+    The paper's two figures (Section VI-C) over the first and the last ``span`` data steps
+    (non-overlapping windows): ``trigger_raise_<part>``, the share of CVMM triggers at which
+    the policy's own action would have raised the human safety check at the next step ("21%
+    ... early in training, dropping to 5%"), and ``heuristic_raise_raise_<part>``, the share
+    of the heuristic's raises at which the policy's action would have raised it too ("90%
+    ... decreases to 3%"); ``<part>`` is ``first`` or ``last`` (``first`` only when the
+    counts start with the run). The counts behind them are returned as ``<key>_<part>``
+    (:data:`CVMM_KEYS`); a share is NaN without any count.
+
+    Args:
+        run_dir: a training run's folder.
+        span: data steps of each part; a multiple of the run's window.
+
+    Returns:
+        The shares and counts, or ``None`` when the log holds no CVMM counts (runs without
+        OOD detection, or logged before the counts existed).
+
+    Raises:
+        FileNotFoundError: ``run_dir`` is not a run folder.
+        ValueError: ``span`` is not a multiple of the window, or a window is missing.
+    """
+    train, rows = _read_run(run_dir)
+    window = int(train.get("window", 500))
+    if span < window or span % window:
+        raise ValueError(f"span must be a multiple of the {window}-step window, got {span}")
+    steps = np.array([r["step"] for r in rows], dtype=np.int64)
+    ends, gap = _window_ends(steps, window)
+    if gap is not None:
+        raise ValueError(f"{Path(run_dir) / 'metrics.jsonl'} lacks the window ending at step {gap}")
+    windows = [rows[i] for i in ends if all(f"ood/{k}" in rows[i] for k in CVMM_KEYS)]
+    if not windows:
+        return None
+    n = span // window
+    parts = {"last": windows[-n:]}
+    if int(windows[0]["step"]) == window:  # else the run began before the counts existed
+        parts["first"] = windows[:n]
+    out: dict[str, float] = {}
+    for part, chosen in parts.items():
+        c = {k: float(sum(w[f"ood/{k}"] for w in chosen)) for k in CVMM_KEYS}
+        out.update({f"{k}_{part}": v for k, v in c.items()})
+        out[f"trigger_raise_{part}"] = _share(c["cvmm_trigger_drmpc_raise"], c["cvmm_triggers"])
+        out[f"heuristic_raise_raise_{part}"] = _share(
+            c["heuristic_raise_drmpc_raise"], c["heuristic_raise"]
+        )
+    return out
+
+
+def _share(part: float, whole: float) -> float:
+    return part / whole if whole else float("nan")

@@ -27,6 +27,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from drmpc.eval.curves import EARLY_SPANS
 from drmpc.experiments.grid import EVAL_FILE, GRID_FILE, REUSED_FILE, TIMING_FILE
 
@@ -334,6 +336,76 @@ def format_returns(rows: Sequence[TableRow], returns: dict[str, dict[str, Any]])
     return "\n".join(lines) + "\n"
 
 
+CVMM_COLUMNS = tuple(
+    (f"{share}_{part}", f"{head if part == 'first' else ''}{part} {EARLY_SPANS[-1]:,}")
+    for share, head in (
+        ("trigger_raise", "of CVMM triggers: "),
+        ("heuristic_raise_raise", "of heuristic raises: "),
+    )
+    for part in ("first", "last")
+)
+"""CVMM-check columns: key of :func:`drmpc.eval.curves.cvmm_check`, header."""
+
+
+def cvmm_checks(rows: Sequence[TableRow]) -> dict[str, dict[str, Any]]:
+    """Each run's :func:`~drmpc.eval.curves.cvmm_check` and their mean, per row that has it.
+
+    Over the first and last 10,000 steps; a share's mean and 95% CI are over the runs that
+    have it (a run without a count for a share is left out of that share). Rows whose runs
+    logged no CVMM counts are left out.
+
+    Returns:
+        ``{row name: {"runs": {run folder name: cvmm_check}, "mean": {...}, "ci95": {...}}}``.
+    """
+    from drmpc.eval.curves import cvmm_check
+    from drmpc.eval.runner import mean_ci95
+
+    out: dict[str, dict[str, Any]] = {}
+    for row in rows:
+        per_run: dict[str, dict[str, float]] = {}
+        for d in row.run_dirs:
+            try:
+                got = cvmm_check(d, EARLY_SPANS[-1])
+            except (OSError, ValueError, KeyError):
+                continue  # the training-return table names unreadable logs
+            if got is not None:
+                per_run[d.name] = got
+        if not per_run:
+            continue
+        stats = {
+            k: mean_ci95([r[k] for r in per_run.values() if k in r and np.isfinite(r[k])])
+            for k, _ in CVMM_COLUMNS
+        }
+        out[row.name] = {
+            "runs": per_run,
+            "mean": {k: m for k, (m, _) in stats.items()},
+            "ci95": {k: c for k, (_, c) in stats.items()},
+        }
+    return out
+
+
+def format_cvmm(rows: Sequence[TableRow], checks: dict[str, dict[str, Any]]) -> str:
+    """Markdown of :func:`cvmm_checks`: how often the policy's own action would have raised."""
+    header = ["Model", *(h for _, h in CVMM_COLUMNS), "Runs"]
+    lines = [
+        "**CVMM check** (share of the steps at which the policy's own action would have "
+        "raised the human safety check at the next step; paper: 21% of CVMM triggers early "
+        "in training, 5% at the end; 90% of the heuristic's raises early, 3% at the end)",
+        "",
+        "| " + " | ".join(header) + " |",
+        "|" + "|".join(["---", *(":---:" for _ in CVMM_COLUMNS), "---:"]) + "|",
+    ]
+    for row in rows:
+        if row.name not in checks:
+            continue
+        mean, ci = checks[row.name]["mean"], checks[row.name]["ci95"]
+        cells = [format_cell(mean.get(k), ci.get(k), ".0%") for k, _ in CVMM_COLUMNS]
+        lines.append(
+            "| " + " | ".join([row.label, *cells, str(len(checks[row.name]["runs"]))]) + " |"
+        )
+    return "\n".join(lines) + "\n"
+
+
 def format_duration(seconds: float) -> str:
     """``42 s``, ``12.5 min`` or ``3.20 h``."""
     if seconds < 120:
@@ -429,6 +501,9 @@ def write_tables(root: str | Path, name: str | None = None) -> TableFiles:
     returns = training_returns(shown)
     if returns:
         text += "\n" + format_returns(shown, returns)
+    checks = cvmm_checks(shown)
+    if checks:
+        text += "\n" + format_cvmm(shown, checks)
     md, csv_path, js = root / f"{name}.md", root / f"{name}.csv", root / f"{name}.json"
     atomic_write_text(md, text)
     atomic_write_text(csv_path, format_csv(shown))
@@ -448,6 +523,7 @@ def write_tables(root: str | Path, name: str | None = None) -> TableFiles:
                     "run_dirs": [str(d.relative_to(root)) for d in r.run_dirs],
                     "summary": r.summary,
                     "training_return": returns.get(r.name),
+                    "cvmm_check": checks.get(r.name),
                 }
                 for r in rows
             ],

@@ -751,6 +751,8 @@ def run_grid(
     # Connected before anything is written, so that a bad address leaves no grid folder.
     started_ray = bool(jobs) and ray_address is not None and _connect_ray(ray, ray_address)
     with contextlib.ExitStack() as held:
+        if started_ray and ray is not None:
+            held.callback(ray.shutdown)  # last: after every lock is released
         # Each run folder is locked for the whole call, so that a second grid process on
         # the same folder (a command started twice, two parts that overlap) leaves a run
         # in training alone instead of resuming it from the same checkpoint beside it.
@@ -806,11 +808,7 @@ def run_grid(
             write(done)
 
         if ray is not None and jobs:
-            try:
-                _run_ray(ray, jobs, ray_cpus, record)
-            finally:
-                if started_ray:
-                    ray.shutdown()
+            _run_ray(ray, jobs, ray_cpus, record)
         elif workers == 0:
             for job in jobs:
                 record(_execute(job))

@@ -312,24 +312,39 @@ RETURN_COLUMNS = (
 """Training-return columns: key of :func:`training_returns`, header, number format."""
 
 
-def format_returns(rows: Sequence[TableRow], returns: dict[str, dict[str, Any]]) -> str:
-    """Markdown of the training returns: summed reward, failed share, runs averaged."""
-    header = ["Model", *(h for _, h, _ in RETURN_COLUMNS), "Runs"]
+def _stats_table(
+    title: str,
+    columns: Sequence[tuple[str, str, str]],
+    rows: Sequence[TableRow],
+    stats: dict[str, dict[str, Any]],
+) -> list[str]:
+    """Markdown lines: ``title``, then one line per row in ``stats`` (mean ± CI per column)."""
     lines = [
-        "**Training return** (reward summed over the training steps; share of the training "
-        "episodes that failed)",
+        title,
         "",
-        "| " + " | ".join(header) + " |",
-        "|" + "|".join(["---", *(":---:" for _ in RETURN_COLUMNS), "---:"]) + "|",
+        "| " + " | ".join(["Model", *(h for _, h, _ in columns), "Runs"]) + " |",
+        "|" + "|".join(["---", *(":---:" for _ in columns), "---:"]) + "|",
     ]
     for row in rows:
-        if row.name not in returns:
+        if row.name not in stats:
             continue
-        mean, ci = returns[row.name]["mean"], returns[row.name]["ci95"]
-        cells = [format_cell(mean.get(k), ci.get(k), spec) for k, _, spec in RETURN_COLUMNS]
-        n = len(returns[row.name]["runs"])
+        mean, ci = stats[row.name]["mean"], stats[row.name]["ci95"]
+        cells = [format_cell(mean.get(k), ci.get(k), spec) for k, _, spec in columns]
+        n = len(stats[row.name]["runs"])
         runs = str(n) if n == row.expected else f"{n}/{row.expected}"
         lines.append("| " + " | ".join([row.label, *cells, runs]) + " |")
+    return lines
+
+
+def format_returns(rows: Sequence[TableRow], returns: dict[str, dict[str, Any]]) -> str:
+    """Markdown of the training returns: summed reward, failed share, runs averaged."""
+    lines = _stats_table(
+        "**Training return** (reward summed over the training steps; share of the training "
+        "episodes that failed)",
+        RETURN_COLUMNS,
+        rows,
+        returns,
+    )
     bad = [f"{run} ({why})" for r in returns.values() for run, why in r["unreadable"].items()]
     if bad:
         lines += ["", f"Left out, no training return from the log: {'; '.join(bad)}."]
@@ -337,14 +352,14 @@ def format_returns(rows: Sequence[TableRow], returns: dict[str, dict[str, Any]])
 
 
 CVMM_COLUMNS = tuple(
-    (f"{share}_{part}", f"{head if part == 'first' else ''}{part} {EARLY_SPANS[-1]:,}")
+    (f"{share}_{part}", f"{head if part == 'first' else ''}{part} {EARLY_SPANS[-1]:,}", ".0%")
     for share, head in (
         ("trigger_raise", "of CVMM triggers: "),
         ("heuristic_raise_raise", "of heuristic raises: "),
     )
     for part in ("first", "last")
 )
-"""CVMM-check columns: key of :func:`drmpc.eval.curves.cvmm_check`, header."""
+"""CVMM-check columns: key of :func:`drmpc.eval.curves.cvmm_check`, header, number format."""
 
 
 def cvmm_checks(rows: Sequence[TableRow]) -> dict[str, dict[str, Any]]:
@@ -374,7 +389,7 @@ def cvmm_checks(rows: Sequence[TableRow]) -> dict[str, dict[str, Any]]:
             continue
         stats = {
             k: mean_ci95([r[k] for r in per_run.values() if k in r and np.isfinite(r[k])])
-            for k, _ in CVMM_COLUMNS
+            for k, _, _ in CVMM_COLUMNS
         }
         out[row.name] = {
             "runs": per_run,
@@ -386,23 +401,14 @@ def cvmm_checks(rows: Sequence[TableRow]) -> dict[str, dict[str, Any]]:
 
 def format_cvmm(rows: Sequence[TableRow], checks: dict[str, dict[str, Any]]) -> str:
     """Markdown of :func:`cvmm_checks`: how often the policy's own action would have raised."""
-    header = ["Model", *(h for _, h in CVMM_COLUMNS), "Runs"]
-    lines = [
+    lines = _stats_table(
         "**CVMM check** (share of the steps at which the policy's own action would have "
         "raised the human safety check at the next step; paper: 21% of CVMM triggers early "
         "in training, 5% at the end; 90% of the heuristic's raises early, 3% at the end)",
-        "",
-        "| " + " | ".join(header) + " |",
-        "|" + "|".join(["---", *(":---:" for _ in CVMM_COLUMNS), "---:"]) + "|",
-    ]
-    for row in rows:
-        if row.name not in checks:
-            continue
-        mean, ci = checks[row.name]["mean"], checks[row.name]["ci95"]
-        cells = [format_cell(mean.get(k), ci.get(k), ".0%") for k, _ in CVMM_COLUMNS]
-        lines.append(
-            "| " + " | ".join([row.label, *cells, str(len(checks[row.name]["runs"]))]) + " |"
-        )
+        CVMM_COLUMNS,
+        rows,
+        checks,
+    )
     return "\n".join(lines) + "\n"
 
 

@@ -753,6 +753,7 @@ def run_grid(
     with contextlib.ExitStack() as held:
         if started_ray and ray is not None:
             held.callback(ray.shutdown)  # last: after every lock is released
+
         # Each run folder is locked for the whole call, so that a second grid process on
         # the same folder (a command started twice, two parts that overlap) leaves a run
         # in training alone instead of resuming it from the same checkpoint beside it.

@@ -454,8 +454,7 @@ class PathCrowdEnv(gym.Env[Observation, np.ndarray]):
             float(pose[0]), float(pose[1]), float(pose[2]), float(executed[0]),
             float(executed[1]), r.dt,
         )  # fmt: skip
-        rel = self.humans.positions - np.array([x, y])
-        centre = np.where(self.humans.active, np.hypot(rel[:, 0], rel[:, 1]), np.inf)
+        centre = self._human_distances(np.array([x, y]))
         nearest = float(centre.min()) if centre.size else float("inf")
         return nearest < self._raise_centre, nearest <= self._collide_centre
 
@@ -519,9 +518,9 @@ class PathCrowdEnv(gym.Env[Observation, np.ndarray]):
             self._phantom_ids[slot] = 1_000_000_000 + self._phantom_next_id
             self._phantom_next_id += 1
 
-    def _human_distances(self) -> FloatArray:
-        """Centre distances from the robot to every active human (inf for empty slots)."""
-        rel = self.humans.positions - self._pose[:2]
+    def _human_distances(self, point: FloatArray | None = None) -> FloatArray:
+        """Centre distances from the robot (or ``point``) to every active human (inf: empty)."""
+        rel = self.humans.positions - (self._pose[:2] if point is None else point)
         d = np.hypot(rel[:, 0], rel[:, 1])
         return np.where(self.humans.active, d, np.inf)
 
@@ -629,8 +628,7 @@ class PathCrowdEnv(gym.Env[Observation, np.ndarray]):
         for ds in offsets:
             s = min(max(self._s + ds, 0.0), path.length)
             x, y, th = path.pose_at(s)
-            rel = self.humans.positions - np.array([x, y])
-            d = np.where(self.humans.active, np.hypot(rel[:, 0], rel[:, 1]), np.inf)
+            d = self._human_distances(np.array([x, y]))
             if not np.any(d < self._raise_centre + 0.2):
                 self._pose[:] = (x, y, th)
                 self._loc = path.localise(self._pose[:2], hint_s=s)

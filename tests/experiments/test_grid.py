@@ -513,6 +513,40 @@ def test_reuse_needs_the_same_config_evaluation_and_reward_yardstick(table1, tmp
         run_grid([spec], t1, reuse=[t1], verbose=False)
 
 
+def _files(folder):
+    return {p.name: p.read_bytes() for p in folder.iterdir() if p.is_file()}
+
+
+def test_runs_are_claimed_as_they_start_so_two_processes_share_a_grid(tmp_path):
+    import contextlib
+
+    from drmpc.experiments.grid import _lock_run
+
+    a, b, c = (RunSpec("base", "dr-mpc", seed, STEPS) for seed in (0, 1, 2))
+    kw = {"workers": 0, "eval_episodes": 1, "base_overrides": FAST, "verbose": False}
+    seen: list[tuple[str, str]] = []
+    finished: dict[str, dict[str, bytes]] = {}
+    with contextlib.ExitStack() as other:
+
+        def on_result(r):
+            seen.append((r.run_id, r.status))
+            if r.run_id != a.run_id:
+                return
+            # While this process trained seed 0, a second one (standing in: a lock on another
+            # open file, and a nested grid call) started seed 2 and finished seed 1.
+            assert _lock_run(tmp_path / "runs" / c.run_id, other) is None
+            (nested,) = run_grid([b], tmp_path, **kw).runs
+            assert nested.status == "trained"
+            finished[b.run_id] = _files(tmp_path / "runs" / b.run_id)
+
+        result = run_grid([a, b, c], tmp_path, on_result=on_result, **kw)
+    assert [r.status for r in result.runs] == ["trained", "skipped", "busy"]
+    assert seen == [(a.run_id, "trained"), (b.run_id, "skipped"), (c.run_id, "busy")]
+    # Seed 1 was trained and evaluated once, by the "other process", and left as it was.
+    assert _files(tmp_path / "runs" / b.run_id) == finished[b.run_id]
+    assert not (tmp_path / "runs" / c.run_id / "config.json").exists()
+
+
 def test_a_run_another_process_is_working_on_is_left_alone_and_shown_running(tmp_path):
     import contextlib
     import os

@@ -14,7 +14,9 @@ A grid is a list of :class:`RunSpec` (a model, a seed, a step budget and config 
 Re-running the same grid is always safe: a run with ``final.pt`` and a matching
 ``eval.json`` is skipped, one with ``checkpoint.pt`` is resumed (bit-exactly, see
 :mod:`drmpc.rl.trainer`), anything else starts fresh. A failed run is recorded and the rest
-of the grid goes on; running the grid again retries it.
+of the grid goes on; running the grid again retries it. A process locks a run folder
+(``flock`` on ``.lock``) while it works on it and claims local runs one at a time, as it
+starts them, so that several processes on one grid folder share its runs.
 
 A run whose config another grid has already trained and evaluated on the same episodes can
 be copied from it instead of trained (``reuse``): Table II's ``base`` row is Table I's
@@ -754,25 +756,6 @@ def run_grid(
         if started_ray and ray is not None:
             held.callback(ray.shutdown)  # last: after every lock is released
 
-        # Each run folder is locked for the whole call, so that a second grid process on
-        # the same folder (a command started twice, two parts that overlap) leaves a run
-        # in training alone instead of resuming it from the same checkpoint beside it.
-        def claim(run_id: str, name: str, path: Path) -> bool:
-            owner = _lock_run(path, held)
-            if owner is None:
-                return True
-            done[run_id] = RunResult(
-                run_id, name, path, "busy", error=f"running in another process ({owner})"
-            )
-            return False
-
-        jobs = [j for j in jobs if claim(j.run_id, j.name, j.path)]
-        copies = [
-            (spec, src)
-            for spec, src in copies
-            if claim(spec.run_id, spec.name, root / "runs" / spec.run_id)
-        ]
-        busy = [r for r in done.values() if r.status == "busy"]
         old = _read_json(root / GRID_FILE) or {}
         if (old.get("runs") or old.get("baselines")) and not _same_grid(
             old, name, eval_meta, base_overrides
@@ -785,22 +768,6 @@ def run_grid(
         write = functools.partial(
             _write_grid_json, root, name, specs, baselines, eval_meta, base_overrides, backend
         )
-        for spec, source in copies:
-            done[spec.run_id] = _reuse_run(spec, source, root / "runs" / spec.run_id)
-            say(f"{name}: {spec.run_id} reused from {source} (same config and evaluation)")
-        write(done)
-        todo = {j.action for j in jobs}
-        say(
-            f"{name}: {len(specs)} runs, {len(baselines)} baselines in {root}; "
-            f"{sum(r.status != 'busy' for r in done.values())} complete"
-            + (f" ({len(copies)} reused)" if copies else "")
-            + f", {len(jobs)} to do"
-            + (f" ({', '.join(sorted(todo))})" if todo else "")
-            + (f", {len(busy)} running in another process" if busy else "")
-        )
-        for r in done.values():
-            if on_result is not None:
-                on_result(r)
 
         def record(r: RunResult) -> None:
             done[r.run_id] = r
@@ -808,13 +775,96 @@ def run_grid(
                 on_result(r)
             write(done)
 
+        # A run folder is locked while this process works on it, so that a second grid
+        # process on the same folder (a command started twice or on another machine, two
+        # parts that overlap) leaves a run in training alone instead of resuming it from the
+        # same checkpoint beside it. Local jobs are claimed one at a time, just before they
+        # start, so that such processes share the grid's runs between them.
+        specs_by_id = {s.run_id: s for s in specs}
+        releases: dict[str, contextlib.ExitStack] = {}
+
+        def busy(run_id: str, name: str, path: Path, owner: str) -> RunResult:
+            error = f"running in another process ({owner})"
+            return RunResult(run_id, name, path, "busy", error=error)
+
+        def take(job: _Job) -> _Job | None:
+            """Lock ``job``'s folder and plan it again (another process may have moved it on)."""
+            stack = contextlib.ExitStack()
+            held.callback(stack.close)
+            owner = _lock_run(job.path, stack)
+            if owner is not None:
+                record(busy(job.run_id, job.name, job.path, owner))
+                return None
+            fresh: _Job | None = job
+            result: RunResult | None = None
+            try:
+                if job.action == "baseline":
+                    if _eval_matches(job.path, eval_meta):
+                        fresh, result = None, RunResult(job.run_id, job.name, job.path, "skipped")
+                else:
+                    spec = specs_by_id[job.run_id]
+                    fresh, result = _plan_run(spec, root, base_overrides, eval_meta, verbose)
+            except ValueError as exc:  # another process left a run of another config there
+                line = _one_line(exc)
+                fresh, result = (
+                    None,
+                    RunResult(job.run_id, job.name, job.path, "failed", error=line),
+                )
+            if fresh is None:
+                stack.close()
+                if result is not None:
+                    record(result)
+                return None
+            releases[job.run_id] = stack
+            return fresh
+
+        def finish(r: RunResult) -> None:
+            record(r)
+            stack = releases.pop(r.run_id, None)
+            if stack is not None:
+                stack.close()
+
+        kept = []
+        for spec, source in copies:
+            path = root / "runs" / spec.run_id
+            owner = _lock_run(path, held)
+            if owner is None:
+                kept.append((spec, source))
+            else:
+                done[spec.run_id] = busy(spec.run_id, spec.name, path, owner)
+        for spec, source in kept:
+            done[spec.run_id] = _reuse_run(spec, source, root / "runs" / spec.run_id)
+            say(f"{name}: {spec.run_id} reused from {source} (same config and evaluation)")
+        if ray is not None:  # one driver hands every job to the cluster at once
+            taken = [take(j) for j in jobs]
+            jobs = [j for j in taken if j is not None]
+            others = 0
+        else:  # claimed later; counted here for the summary only
+            others = sum(_is_locked(j.path) for j in jobs)
+        write(done)
+        todo = {j.action for j in jobs}
+        n_busy = sum(r.status == "busy" for r in done.values()) + others
+        say(
+            f"{name}: {len(specs)} runs, {len(baselines)} baselines in {root}; "
+            f"{sum(r.status not in ('busy', 'failed') for r in done.values())} complete"
+            + (f" ({len(kept)} reused)" if kept else "")
+            + f", {len(jobs) - others} to do"
+            + (f" ({', '.join(sorted(todo))})" if todo else "")
+            + (f", {n_busy} running in another process" if n_busy else "")
+        )
+        for r in done.values():
+            if on_result is not None:
+                on_result(r)
+
         if ray is not None and jobs:
-            _run_ray(ray, jobs, ray_cpus, record)
+            _run_ray(ray, jobs, ray_cpus, finish)
         elif workers == 0:
             for job in jobs:
-                record(_execute(job))
+                claimed = take(job)
+                if claimed is not None:
+                    finish(_execute(claimed))
         elif jobs:
-            _run_pool(jobs, workers, record)
+            _run_pool(jobs, workers, take, finish)
         for r in done.values():
             if r.status == "failed":
                 say(f"{name}: {r.run_id} failed: {r.error} (details in {r.path / ERROR_FILE})")
@@ -970,26 +1020,52 @@ def grid_status(
     return out
 
 
-def _run_pool(jobs: list[_Job], workers: int, record: Callable[[RunResult], None]) -> None:
+def _run_pool(
+    jobs: list[_Job],
+    workers: int,
+    take: Callable[[_Job], _Job | None],
+    record: Callable[[RunResult], None],
+) -> None:
+    """Run the jobs in ``workers`` processes, each taken (claimed) only as a worker frees up."""
     import multiprocessing
-    from concurrent.futures import Future, ProcessPoolExecutor, as_completed
+    from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 
     n = min(workers, len(jobs))
     threads = max(1, available_cores() // n)
     ctx = multiprocessing.get_context("spawn")
+    queue = list(reversed(jobs))
+
+    def died(job: _Job, exc: BaseException) -> None:
+        line = f"worker process died: {_one_line(exc)}"
+        job.path.mkdir(parents=True, exist_ok=True)
+        (job.path / ERROR_FILE).write_text(line + "\n")
+        record(RunResult(job.run_id, job.name, job.path, "failed", error=line))
+
     with ProcessPoolExecutor(
         n, mp_context=ctx, initializer=_init_worker, initargs=(threads,)
     ) as ex:
-        futures: dict[Future[RunResult], _Job] = {ex.submit(_execute, j): j for j in jobs}
-        for fut in as_completed(futures):
-            job = futures[fut]
-            try:
-                record(fut.result())
-            except Exception as exc:  # the worker process itself died (killed, out of memory)
-                line = f"worker process died: {_one_line(exc)}"
-                job.path.mkdir(parents=True, exist_ok=True)
-                (job.path / ERROR_FILE).write_text(line + "\n")
-                record(RunResult(job.run_id, job.name, job.path, "failed", error=line))
+        running: dict[Future[RunResult], _Job] = {}
+
+        def fill() -> None:
+            while queue and len(running) < n:
+                job = take(queue.pop())
+                if job is None:
+                    continue
+                try:
+                    running[ex.submit(_execute, job)] = job
+                except Exception as exc:  # the pool broke: an earlier worker process died
+                    died(job, exc)
+
+        fill()
+        while running:
+            finished, _ = wait(running, return_when=FIRST_COMPLETED)
+            for fut in finished:
+                job = running.pop(fut)
+                try:
+                    record(fut.result())
+                except Exception as exc:  # the worker process itself died (killed, out of memory)
+                    died(job, exc)
+            fill()
 
 
 # ------------------------------------------------------------------------------- Ray

@@ -835,6 +835,9 @@ def run_grid(
         for spec, source in kept:
             done[spec.run_id] = _reuse_run(spec, source, root / "runs" / spec.run_id)
             say(f"{name}: {spec.run_id} reused from {source} (same config and evaluation)")
+        for r in list(done.values()):
+            if on_result is not None:
+                on_result(r)
         if ray is not None:  # one driver hands every job to the cluster at once
             taken = [take(j) for j in jobs]
             jobs = [j for j in taken if j is not None]
@@ -852,9 +855,6 @@ def run_grid(
             + (f" ({', '.join(sorted(todo))})" if todo else "")
             + (f", {n_busy} running in another process" if n_busy else "")
         )
-        for r in done.values():
-            if on_result is not None:
-                on_result(r)
 
         if ray is not None and jobs:
             _run_ray(ray, jobs, ray_cpus, finish)

@@ -547,7 +547,7 @@ def test_runs_are_claimed_as_they_start_so_two_processes_share_a_grid(tmp_path):
     assert not (tmp_path / "runs" / c.run_id / "config.json").exists()
 
 
-def test_a_run_another_process_is_working_on_is_left_alone_and_shown_running(tmp_path):
+def test_a_run_another_process_is_working_on_is_left_alone_and_shown_running(tmp_path, capsys):
     import contextlib
     import os
 
@@ -561,13 +561,20 @@ def test_a_run_another_process_is_working_on_is_left_alone_and_shown_running(tmp
         (path / "timing.json").write_text('{"train_seconds": 2.0, "step": 10}')
         (status,) = grid_status([spec], tmp_path, base_overrides=FAST)
         assert (status.state, status.step, status.logged_step) == ("running", 0, 10)
-        result = run_grid([spec], tmp_path, workers=0, base_overrides=FAST, verbose=False)
+        # A checkpoint makes the run resumable, but not for this process while it is locked.
+        (path / "checkpoint.pt").write_bytes(b"")
+        (path / "config.json").write_text(json.dumps(to_dict(spec_config(spec, FAST))))
+        result = run_grid([spec], tmp_path, workers=0, base_overrides=FAST, verbose=True)
+        err = capsys.readouterr().err
+        assert "0 complete, 0 to do, 1 running in another process" in err
         (r,) = result.runs
         assert (r.status, r.error) == ("busy", f"running in another process (pid {os.getpid()})")
         assert result.failed == ()
-        assert sorted(p.name for p in path.iterdir()) == [".lock", "timing.json"]
+        assert sorted(p.name for p in path.iterdir()) == [
+            ".lock", "checkpoint.pt", "config.json", "timing.json"
+        ]  # fmt: skip
         grid = json.loads((tmp_path / "grid.json").read_text())
         assert grid["runs"][0]["status"] == "pending"
     # Released (the process ended): the run is free again.
     (status,) = grid_status([spec], tmp_path, base_overrides=FAST)
-    assert status.state == "started"
+    assert status.state == "resumable"

@@ -841,17 +841,17 @@ def run_grid(
         if ray is not None:  # one driver hands every job to the cluster at once
             taken = [take(j) for j in jobs]
             jobs = [j for j in taken if j is not None]
-            others = 0
-        else:  # claimed later; counted here for the summary only
-            others = sum(_is_locked(j.path) for j in jobs)
+            free = jobs
+        else:  # claimed later; split here for the summary only
+            free = [j for j in jobs if not _is_locked(j.path)]
         write(done)
-        todo = {j.action for j in jobs}
-        n_busy = sum(r.status == "busy" for r in done.values()) + others
+        todo = {j.action for j in free}
+        n_busy = sum(r.status == "busy" for r in done.values()) + len(jobs) - len(free)
         say(
             f"{name}: {len(specs)} runs, {len(baselines)} baselines in {root}; "
             f"{sum(r.status not in ('busy', 'failed') for r in done.values())} complete"
             + (f" ({len(kept)} reused)" if kept else "")
-            + f", {len(jobs) - others} to do"
+            + f", {len(free)} to do"
             + (f" ({', '.join(sorted(todo))})" if todo else "")
             + (f", {n_busy} running in another process" if n_busy else "")
         )

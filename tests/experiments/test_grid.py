@@ -547,6 +547,27 @@ def test_runs_are_claimed_as_they_start_so_two_processes_share_a_grid(tmp_path):
     assert not (tmp_path / "runs" / c.run_id / "config.json").exists()
 
 
+def test_a_run_another_process_filled_with_another_config_fails_and_the_grid_goes_on(tmp_path):
+    a, b = (RunSpec("base", "dr-mpc", seed, STEPS) for seed in (0, 1))
+    other = to_dict(spec_config(b, {**FAST, "train.batch_size": 16}))
+
+    def on_result(r):
+        if r.run_id == a.run_id:  # meanwhile, another grid (of other overrides) started seed 1
+            folder = tmp_path / "runs" / b.run_id
+            folder.mkdir(parents=True)
+            (folder / "config.json").write_text(json.dumps(other))
+            (folder / "checkpoint.pt").write_bytes(b"")
+
+    result = run_grid(
+        [a, b], tmp_path, workers=0, eval_episodes=1, base_overrides=FAST, verbose=False,
+        on_result=on_result,
+    )  # fmt: skip
+    ra, rb = result.runs
+    assert (ra.status, rb.status) == ("trained", "failed")
+    assert "different config (train.batch_size: 16 there, 8 here)" in str(rb.error)
+    assert (tmp_path / "runs" / b.run_id / "checkpoint.pt").read_bytes() == b""
+
+
 def test_a_run_another_process_is_working_on_is_left_alone_and_shown_running(tmp_path, capsys):
     import contextlib
     import os

@@ -787,6 +787,14 @@ def run_grid(
             error = f"running in another process ({owner})"
             return RunResult(run_id, name, path, "busy", error=error)
 
+        def replan(job: _Job) -> tuple[_Job | None, RunResult | None]:
+            if job.action != "baseline":
+                spec = specs_by_id[job.run_id]
+                return _plan_run(spec, root, base_overrides, eval_meta, verbose)
+            if _eval_matches(job.path, eval_meta):
+                return None, RunResult(job.run_id, job.name, job.path, "skipped")
+            return job, None
+
         def take(job: _Job) -> _Job | None:
             """Lock ``job``'s folder and plan it again (another process may have moved it on)."""
             stack = contextlib.ExitStack()
@@ -795,21 +803,11 @@ def run_grid(
             if owner is not None:
                 record(busy(job.run_id, job.name, job.path, owner))
                 return None
-            fresh: _Job | None = job
-            result: RunResult | None = None
             try:
-                if job.action == "baseline":
-                    if _eval_matches(job.path, eval_meta):
-                        fresh, result = None, RunResult(job.run_id, job.name, job.path, "skipped")
-                else:
-                    spec = specs_by_id[job.run_id]
-                    fresh, result = _plan_run(spec, root, base_overrides, eval_meta, verbose)
+                fresh, result = replan(job)
             except ValueError as exc:  # another process left a run of another config there
-                line = _one_line(exc)
-                fresh, result = (
-                    None,
-                    RunResult(job.run_id, job.name, job.path, "failed", error=line),
-                )
+                failed = RunResult(job.run_id, job.name, job.path, "failed", error=_one_line(exc))
+                fresh, result = None, failed
             if fresh is None:
                 stack.close()
                 if result is not None:

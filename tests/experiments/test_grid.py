@@ -547,6 +547,26 @@ def test_runs_are_claimed_as_they_start_so_two_processes_share_a_grid(tmp_path):
     assert not (tmp_path / "runs" / c.run_id / "config.json").exists()
 
 
+def test_grid_json_waits_for_another_process_writing_it(tmp_path):
+    import threading
+
+    from drmpc.experiments.grid import LOCK_FILE, _waiting_lock, _write_grid_json
+
+    spec = RunSpec("base", "dr-mpc", 0, STEPS)
+    meta = {"scenario": "paper", "episodes": 1, "seed": 0}
+    write = threading.Thread(
+        target=_write_grid_json, args=(tmp_path, "g", [spec], [], meta, FAST, "test", {})
+    )
+    with _waiting_lock(tmp_path / LOCK_FILE):  # another process, between its read and write
+        write.start()
+        write.join(timeout=0.5)
+        assert write.is_alive() and not (tmp_path / "grid.json").exists()
+    write.join(timeout=30)
+    assert not write.is_alive()
+    grid = json.loads((tmp_path / "grid.json").read_text())
+    assert [r["status"] for r in grid["runs"]] == ["pending"]
+
+
 def test_a_run_another_process_filled_with_another_config_fails_and_the_grid_goes_on(tmp_path):
     a, b = (RunSpec("base", "dr-mpc", seed, STEPS) for seed in (0, 1))
     other = to_dict(spec_config(b, {**FAST, "train.batch_size": 16}))

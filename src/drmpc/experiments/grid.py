@@ -48,7 +48,7 @@ import os
 import sys
 import time
 import traceback
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -1220,6 +1220,22 @@ def _same_grid(
     )
 
 
+@contextlib.contextmanager
+def _waiting_lock(path: Path) -> Iterator[None]:
+    """Hold an exclusive ``flock`` on ``path`` (waiting for it); nothing without ``fcntl``."""
+    try:
+        import fcntl
+    except ImportError:
+        yield
+        return
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)  # closing the file releases the lock
+
+
 def _write_grid_json(
     root: Path,
     name: str,
@@ -1234,8 +1250,25 @@ def _write_grid_json(
 
     A session may run only some rows or seeds (``--models``, ``--seed-list``); the runs that
     earlier calls recorded in the same folder, for the same grid name, evaluation and base
-    overrides, stay listed, so that the tables cover everything done so far.
+    overrides, stay listed, so that the tables cover everything done so far. The read and
+    the write hold the grid folder's ``.lock``, so that two grid processes on one folder
+    never write over each other's news.
     """
+    root.mkdir(parents=True, exist_ok=True)
+    with _waiting_lock(root / LOCK_FILE):
+        _merge_grid_json(root, name, specs, baselines, eval_meta, base_overrides, backend, results)
+
+
+def _merge_grid_json(
+    root: Path,
+    name: str,
+    specs: Sequence[RunSpec],
+    baselines: Sequence[str],
+    eval_meta: Mapping[str, Any],
+    base_overrides: Mapping[str, Any] | None,
+    backend: str,
+    results: Mapping[str, RunResult],
+) -> None:
     from drmpc.rl.io import atomic_write_json
 
     old = _read_json(root / GRID_FILE) or {}

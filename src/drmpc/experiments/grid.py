@@ -1254,75 +1254,63 @@ def _write_grid_json(
     the write hold the grid folder's ``.lock``, so that two grid processes on one folder
     never write over each other's news.
     """
-    root.mkdir(parents=True, exist_ok=True)
-    with _waiting_lock(root / LOCK_FILE):
-        _merge_grid_json(root, name, specs, baselines, eval_meta, base_overrides, backend, results)
-
-
-def _merge_grid_json(
-    root: Path,
-    name: str,
-    specs: Sequence[RunSpec],
-    baselines: Sequence[str],
-    eval_meta: Mapping[str, Any],
-    base_overrides: Mapping[str, Any] | None,
-    backend: str,
-    results: Mapping[str, RunResult],
-) -> None:
     from drmpc.rl.io import atomic_write_json
 
-    old = _read_json(root / GRID_FILE) or {}
-    same = _same_grid(old, name, eval_meta, base_overrides)
-    before = {r.get("run_id"): r for r in old.get("runs", [])} if same else {}
+    root.mkdir(parents=True, exist_ok=True)
+    with _waiting_lock(root / LOCK_FILE):
+        old = _read_json(root / GRID_FILE) or {}
+        same = _same_grid(old, name, eval_meta, base_overrides)
+        before = {r.get("run_id"): r for r in old.get("runs", [])} if same else {}
 
-    def status(key: str) -> dict[str, Any]:
-        r = results.get(key)
-        if r is not None and r.status == "busy":
-            # The process running it records its status; keep what it wrote.
-            kept = before.get(key, {})
-            return {k: kept[k] for k in ("status", "error") if k in kept} or {"status": "pending"}
-        if r is None:
-            return {"status": "pending"}
-        out: dict[str, Any] = {"status": r.status}
-        if r.error is not None:
-            out["error"] = r.error
-        return out
+        def status(key: str) -> dict[str, Any]:
+            r = results.get(key)
+            if r is not None and r.status == "busy":
+                # The process running it records its status; keep what it wrote.
+                kept = before.get(key, {})
+                theirs = {k: kept[k] for k in ("status", "error") if k in kept}
+                return theirs or {"status": "pending"}
+            if r is None:
+                return {"status": "pending"}
+            out: dict[str, Any] = {"status": r.status}
+            if r.error is not None:
+                out["error"] = r.error
+            return out
 
-    runs = [
-        {
-            "run_id": s.run_id,
-            "name": s.name,
-            "model": s.model,
-            "seed": s.seed,
-            "steps": s.steps,
-            "overrides": [list(o) for o in s.overrides],
-            "path": f"runs/{s.run_id}",
-            **status(s.run_id),
-        }
-        for s in specs
-    ]
-    bases = [{"name": b, "path": f"baselines/{b}", **status(b)} for b in baselines]
-    if same:
-        ids = {r["run_id"] for r in runs}
-        runs = [r for r in old.get("runs", []) if r.get("run_id") not in ids] + runs
-        names = set(baselines)
-        bases = [b for b in old.get("baselines", []) if b.get("name") not in names] + bases
-        order = {n: i for i, n in enumerate((*TABLE1_MODELS, *TABLE2_ROWS))}
-        if all(r.get("name") in order for r in runs):
-            # Seed-major and in the paper's row order, however the parts were run.
-            runs.sort(key=lambda r: (r.get("seed", 0), order[r["name"]]))
-        b_order = {n: i for i, n in enumerate(TABLE1_BASELINES)}
-        bases.sort(key=lambda b: b_order.get(str(b.get("name")), len(b_order)))
-    atomic_write_json(
-        root / GRID_FILE,
-        {
-            "name": name,
-            "runs": runs,
-            "baselines": bases,
-            "seeds": sorted({int(r["seed"]) for r in runs if "seed" in r}),
-            "evaluation": dict(eval_meta),
-            "base_overrides": dict(base_overrides or {}),
-            "backend": backend,
-            "updated": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-        },
-    )
+        runs = [
+            {
+                "run_id": s.run_id,
+                "name": s.name,
+                "model": s.model,
+                "seed": s.seed,
+                "steps": s.steps,
+                "overrides": [list(o) for o in s.overrides],
+                "path": f"runs/{s.run_id}",
+                **status(s.run_id),
+            }
+            for s in specs
+        ]
+        bases = [{"name": b, "path": f"baselines/{b}", **status(b)} for b in baselines]
+        if same:
+            ids = {r["run_id"] for r in runs}
+            runs = [r for r in old.get("runs", []) if r.get("run_id") not in ids] + runs
+            names = set(baselines)
+            bases = [b for b in old.get("baselines", []) if b.get("name") not in names] + bases
+            order = {n: i for i, n in enumerate((*TABLE1_MODELS, *TABLE2_ROWS))}
+            if all(r.get("name") in order for r in runs):
+                # Seed-major and in the paper's row order, however the parts were run.
+                runs.sort(key=lambda r: (r.get("seed", 0), order[r["name"]]))
+            b_order = {n: i for i, n in enumerate(TABLE1_BASELINES)}
+            bases.sort(key=lambda b: b_order.get(str(b.get("name")), len(b_order)))
+        atomic_write_json(
+            root / GRID_FILE,
+            {
+                "name": name,
+                "runs": runs,
+                "baselines": bases,
+                "seeds": sorted({int(r["seed"]) for r in runs if "seed" in r}),
+                "evaluation": dict(eval_meta),
+                "base_overrides": dict(base_overrides or {}),
+                "backend": backend,
+                "updated": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+            },
+        )

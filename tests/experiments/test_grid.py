@@ -263,6 +263,36 @@ def test_interrupted_run_resumes_and_a_failing_run_does_not_stop_the_grid(tmp_pa
     assert [r.status for r in again.runs] == ["failed", "skipped"]
 
 
+def test_a_start_without_its_checkpoint_restarts_and_its_time_is_kept_as_discarded(tmp_path):
+    spec = RunSpec("base", "dr-mpc", 0, STEPS)
+    run = tmp_path / "runs" / spec.run_id
+
+    def kill(step, metrics):
+        if step == 30:  # after the checkpoint at 20
+            raise KilledError
+
+    with pytest.raises(KilledError):
+        Trainer(spec_config(spec, FAST), run, progress=False).run(on_step=kill)
+    # What a checkout that keeps only committed files leaves: the git-ignored state is gone.
+    (run / "checkpoint.pt").unlink()
+    (run / "timing.json").write_text(
+        '{"train_seconds": 1800.0, "step": 30, "sessions": 1, "discarded_seconds": 600.0}'
+    )
+    result = run_grid([spec], tmp_path, workers=0, eval_episodes=1, base_overrides=FAST,
+                      verbose=False)  # fmt: skip
+    assert [r.status for r in result.runs] == ["trained"]
+    timing = json.loads((run / "timing.json").read_text())
+    assert timing["discarded_seconds"] == 2400.0
+    assert 0 < timing["train_seconds"] < 1800.0 and timing["sessions"] == 1
+    # The restart's log starts over instead of continuing the lost one's.
+    assert [m["step"] for m in read_metrics(run / "metrics.jsonl")] == [10, 20, 30, 40]
+
+    files = write_tables(tmp_path, "ablation")
+    assert "another 40.0 min went to starts redone from scratch" in files.text
+    assert json.loads(files.json.read_text())["discarded_seconds"] == 2400.0
+    assert files.train_seconds == timing["train_seconds"]
+
+
 def test_table_grid_runs_only_the_chosen_rows_in_the_paper_order():
     specs, baselines = table_grid("table1", [0, 2], 10, ["dr-mpc-ood", "orca", "dr-mpc"])
     assert [s.run_id for s in specs] == [

@@ -6,7 +6,8 @@ A grid is a list of :class:`RunSpec` (a model, a seed, a step budget and config 
     root/grid.json                     what the grid is (specs, evaluation, overrides, status)
     root/runs/<name>-seed<k>/          a drmpc train run folder, plus
         eval.json                      fixed seeded evaluation of final.pt
-        timing.json                    wall time of training and evaluation
+        timing.json                    wall time of training and evaluation (and of
+                                       starts discarded for want of a checkpoint)
         error.txt                      the one-line error of a failed run (then a traceback)
         reused.json                    where a run copied from another grid came from
     root/baselines/<name>/eval.json    non-learned baselines, evaluated once per grid
@@ -337,14 +338,20 @@ def _execute_unchecked(job: _Job) -> RunResult:
     else:
         policy = str(job.path / "final.pt")
     if job.action in ("fresh", "resume"):
+        old = _read_json(timing_path) or {}
+        discarded = float(old.get("discarded_seconds", 0.0))
         if job.action == "fresh":
             assert job.config is not None
             trainer = Trainer(from_dict(ExperimentConfig, job.config), job.path, progress=False)
+            # Time spent on a start whose checkpoint never came (killed before the first
+            # one, or lost with a checkout that kept only committed files) is compute the
+            # table still cost; it is kept apart so the run's own time stays its own.
+            discarded += float(old.get("train_seconds", 0.0))
             prior, sessions = 0.0, 0
         else:
             trainer = Trainer(ExperimentConfig(), job.path, resume=True, progress=False)
-            old = _read_json(timing_path) or {}
             prior, sessions = float(old.get("train_seconds", 0.0)), int(old.get("sessions", 0))
+        extra = {"discarded_seconds": discarded} if discarded > 0 else {}
         t = trainer.cfg.train
         _say(job, f"{job.action} at step {trainer.start_step} of {t.steps}")
         t0 = time.perf_counter()
@@ -355,7 +362,12 @@ def _execute_unchecked(job: _Job) -> RunResult:
             elapsed = time.perf_counter() - t0
             atomic_write_json(
                 timing_path,
-                {"train_seconds": prior + elapsed, "sessions": sessions + 1, "step": step},
+                {
+                    "train_seconds": prior + elapsed,
+                    "sessions": sessions + 1,
+                    "step": step,
+                    **extra,
+                },
             )
             if step % report_every < t.log_every or step == t.steps:
                 _say(
@@ -368,7 +380,7 @@ def _execute_unchecked(job: _Job) -> RunResult:
         train_s = time.perf_counter() - t0
         atomic_write_json(
             timing_path,
-            {"train_seconds": prior + train_s, "sessions": sessions + 1, "step": t.steps},
+            {"train_seconds": prior + train_s, "sessions": sessions + 1, "step": t.steps, **extra},
         )
     t0 = time.perf_counter()
     summary = _evaluate(policy, job.eval_env, job.eval_meta)

@@ -100,7 +100,8 @@ class TableFiles:
         curves: ``<name>_curves.png``, ``None`` when no run is complete.
         text: the Markdown table.
         train_seconds: training wall time summed over the complete runs, except those
-            copied from other grids (their time was spent there).
+            copied from other grids (their time was spent there). Starts redone from
+            scratch are not in it; ``<name>.json`` gives them as ``discarded_seconds``.
     """
 
     markdown: Path
@@ -141,6 +142,18 @@ def run_train_seconds(run_dir: str | Path) -> float | None:
         return float(last["step"]) / float(last["time/steps_per_second"])
     except (OSError, ValueError, KeyError, StopIteration, ZeroDivisionError):
         return None
+
+
+def run_discarded_seconds(run_dir: str | Path) -> float:
+    """Training time a run spent on starts it had to redo from scratch (``timing.json``).
+
+    A start that was killed before its first checkpoint, or whose checkpoint was lost, is
+    restarted fresh; the grid keeps its time as ``discarded_seconds`` (0 when none).
+    """
+    try:
+        return float(json.loads((Path(run_dir) / TIMING_FILE).read_text())["discarded_seconds"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return 0.0
 
 
 def reused_source(run_dir: str | Path) -> str | None:
@@ -476,6 +489,7 @@ def write_tables(root: str | Path, name: str | None = None) -> TableFiles:
     copied_seconds = sum(run_train_seconds(d) or 0.0 for d in copied)
     total = sum(r.train_seconds for r in rows) - copied_seconds
     n_runs = sum(r.runs for r in rows if r.run_dirs) - len(copied)
+    discarded = sum(run_discarded_seconds(d) for r in rows for d in r.run_dirs if d not in copied)
     ev = grid.get("evaluation", {})
     steps = sorted({int(r["steps"]) for r in grid.get("runs", [])})
     notes = [
@@ -492,6 +506,12 @@ def write_tables(root: str | Path, name: str | None = None) -> TableFiles:
             f"({format_duration(copied_seconds)} of training there): "
             + ", ".join(f"{d.name} from {src}" for d, src in copied.items())
             if copied
+            else ""
+        )
+        + (
+            f"; another {format_duration(discarded)} went to starts redone from scratch "
+            "(killed before their first checkpoint, or their checkpoint lost)"
+            if discarded > 0
             else ""
         )
         + ".",
@@ -518,6 +538,7 @@ def write_tables(root: str | Path, name: str | None = None) -> TableFiles:
         {
             "name": name,
             "train_seconds": total,
+            "discarded_seconds": discarded,
             "reused": {str(d.relative_to(root)): src for d, src in copied.items()},
             "rows": [
                 {

@@ -358,10 +358,14 @@ def _print_grid_status(
             "(at each run's recorded pace, one run after another)"
         )
     reused = f" ({len(copied)} reused from other grids, their training not counted)"
+    discarded = sum(r.discarded_seconds for r in rows if r not in copied)
+    redone = f" (and {format_duration(discarded)} on starts redone from scratch)"
     print(
         f"{table} in {out}: {complete} of {len(rows)} complete"
         + (reused if copied else "")
-        + f"; {format_duration(spent)} of training so far, {eta}"
+        + f"; {format_duration(spent)} of training so far"
+        + (redone if discarded > 0 else "")
+        + f", {eta}"
     )
     print(
         f"{'run':<24} {'state':<12} {'saved step':>12} {'logged':>7} {'training':>9} "

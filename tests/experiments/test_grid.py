@@ -5,7 +5,7 @@ import sys
 
 import pytest
 
-from drmpc.cli import main
+from drmpc.cli import _print_grid_status, main
 from drmpc.config_io import to_dict
 from drmpc.experiments.grid import (
     ABLATIONS,
@@ -263,7 +263,9 @@ def test_interrupted_run_resumes_and_a_failing_run_does_not_stop_the_grid(tmp_pa
     assert [r.status for r in again.runs] == ["failed", "skipped"]
 
 
-def test_a_start_without_its_checkpoint_restarts_and_its_time_is_kept_as_discarded(tmp_path):
+def test_a_start_without_its_checkpoint_restarts_and_its_time_is_kept_as_discarded(
+    tmp_path, capsys
+):
     spec = RunSpec("base", "dr-mpc", 0, STEPS)
     run = tmp_path / "runs" / spec.run_id
 
@@ -278,11 +280,20 @@ def test_a_start_without_its_checkpoint_restarts_and_its_time_is_kept_as_discard
     (run / "timing.json").write_text(
         '{"train_seconds": 1800.0, "step": 30, "sessions": 1, "discarded_seconds": 600.0}'
     )
+    (before,) = grid_status([spec], tmp_path, eval_episodes=1, base_overrides=FAST)
+    assert (before.state, before.train_seconds, before.discarded_seconds) == (
+        "started",
+        1800.0,
+        600.0,
+    )
     result = run_grid([spec], tmp_path, workers=0, eval_episodes=1, base_overrides=FAST,
                       verbose=False)  # fmt: skip
     assert [r.status for r in result.runs] == ["trained"]
     timing = json.loads((run / "timing.json").read_text())
     assert timing["discarded_seconds"] == 2400.0
+    _print_grid_status("ablation", [spec], (), tmp_path, 1)
+    header = capsys.readouterr().out.splitlines()[0]
+    assert "of training so far (and 40.0 min on starts redone from scratch)" in header
     assert 0 < timing["train_seconds"] < 1800.0 and timing["sessions"] == 1
     # The restart's log starts over instead of continuing the lost one's.
     assert [m["step"] for m in read_metrics(run / "metrics.jsonl")] == [10, 20, 30, 40]

@@ -912,6 +912,8 @@ class RunStatus:
         sr: the evaluation's success rate, when evaluated.
         detail: the error or conflict, one line; for a run copied from another grid,
             ``reused from <folder>``.
+        discarded_seconds: training time of earlier starts that were redone from scratch
+            (``timing.json``'s ``discarded_seconds``; not in ``train_seconds``).
     """
 
     run_id: str
@@ -923,6 +925,7 @@ class RunStatus:
     remaining_seconds: float | None
     sr: float | None = None
     detail: str = ""
+    discarded_seconds: float = 0.0
 
 
 def _checkpoint_step(path: Path) -> int:
@@ -1018,6 +1021,8 @@ def grid_status(
     paces = sorted(p for *_, p, _ in raw if p is not None)
     typical = paces[len(paces) // 2] if paces else None
     for spec, state, step, logged, seconds, pace, detail in raw:
+        timing = _read_json(root / "runs" / spec.run_id / TIMING_FILE) or {}
+        discarded = float(timing.get("discarded_seconds", 0.0))
         left = spec.steps - step
         rate = pace if pace is not None else typical
         remaining = 0.0 if left <= 0 else (None if rate is None else left * rate)
@@ -1025,7 +1030,18 @@ def grid_status(
         if state == "complete":
             sr = (_read_json(root / "runs" / spec.run_id / EVAL_FILE) or {}).get("sr")
         out.append(
-            RunStatus(spec.run_id, state, step, logged, spec.steps, seconds, remaining, sr, detail)
+            RunStatus(
+                spec.run_id,
+                state,
+                step,
+                logged,
+                spec.steps,
+                seconds,
+                remaining,
+                sr,
+                detail,
+                discarded,
+            )
         )
     return out
 

@@ -335,6 +335,11 @@ def test_table_grid_runs_only_the_chosen_rows_in_the_paper_order():
         (["--models", ","], "--models needs a comma-separated list"),
         (["--seed-list", "0,x"], "--seed-list takes integers like 0,2"),
         (["--ray-cpus", "0"], "--ray-cpus must be at least 1"),
+        (
+            ["--reuse", "no-such-grid"],
+            "--reuse no-such-grid: the folder holds no grid (grid.json missing)",
+        ),
+        (["--reuse", "no-such-grid", "--status"], "--reuse no-such-grid: the folder holds no grid"),
     ],
 )
 def test_cli_rejects_bad_partial_grids_in_one_line(tmp_path, capsys, argv, message):
@@ -342,6 +347,18 @@ def test_cli_rejects_bad_partial_grids_in_one_line(tmp_path, capsys, argv, messa
     err = capsys.readouterr().err.strip()
     assert "\n" not in err and message in err
     assert not (tmp_path / "g").exists()
+
+
+def test_cli_rejects_an_out_that_is_a_file(tmp_path, capsys):
+    target = tmp_path / "table1"
+    target.write_text("not a grid")
+    for extra in ([], ["--status"]):
+        argv = ["experiment", "table1", "--models", "orca", "--out", str(target), *extra]
+        assert main(argv) == 2
+        assert capsys.readouterr().err.strip() == (
+            f"drmpc: error: --out {target}: exists and is not a folder"
+        )
+    assert target.read_text() == "not a grid"
 
 
 def test_parts_of_a_grid_add_up_and_the_table_says_how_many_seeds_each_row_has(

@@ -71,6 +71,11 @@ def _run_policy(
         raise CLIError(f"--render must name a .gif or .mp4 file, got {render!r}")
     if log is not None and not log.lower().endswith(".mcap"):
         raise CLIError(f"--log must name a .mcap file, got {log!r}")
+    for flag, target in (("--render", render), ("--log", log)):
+        # Checked before the episodes run, so a typo does not cost the whole simulation.
+        folder = Path(target).parent if target is not None else None
+        if folder is not None and not folder.is_dir():
+            raise CLIError(f"{flag} {target}: folder {folder} does not exist")
     frames: list[np.ndarray] = []
     records: list[EpisodeRecord] = []
     writer = None

@@ -68,6 +68,8 @@ def test_simulate_json_contract():
         (["simulate", "--scenario", "/no/such.yaml"], "such.yaml"),
         (["simulate", "--episodes", "0"], "--episodes"),
         (["simulate", "--render", "x.png"], ".gif or .mp4"),
+        (["simulate", "--render", "/no/such/x.gif"], "folder /no/such does not exist"),
+        (["simulate", "--log", "/no/such/x.mcap"], "--log /no/such/x.mcap: folder /no/such"),
         (["evaluate", "--policy", "/no/such.pt"], "unknown policy"),
     ],
 )

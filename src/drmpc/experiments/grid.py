@@ -977,17 +977,18 @@ def grid_status(
         done = _eval_matches(path, meta)
         sr = (_read_json(path / EVAL_FILE) or {}).get("sr") if done else None
         out.append(RunStatus(b, "complete" if done else "not started", 0, 0, 0, 0.0, None, sr))
-    raw: list[tuple[RunSpec, str, int, int, float, float | None, str]] = []
+    raw: list[tuple[RunSpec, str, int, int, float, float | None, str, float]] = []
     for spec in specs:
         path = root / "runs" / spec.run_id
         timing = _read_json(path / TIMING_FILE) or {}
         seconds = float(timing.get("train_seconds", 0.0))
+        discarded = float(timing.get("discarded_seconds", 0.0))
         timed_steps = int(timing.get("step", 0))
         pace = seconds / timed_steps if timed_steps > 0 and seconds > 0 else None
         try:
             job, _ = _plan_run(spec, root, base_overrides, meta, verbose=False)
         except ValueError as exc:
-            raw.append((spec, "conflict", 0, timed_steps, seconds, pace, _one_line(exc)))
+            raw.append((spec, "conflict", 0, timed_steps, seconds, pace, _one_line(exc), discarded))
             continue
         action = "skipped" if job is None else job.action
         if action != "skipped" and _is_locked(path):
@@ -1017,12 +1018,10 @@ def grid_status(
         }[action]
         if detail and state not in ("complete", "to reuse", "running"):
             state = "failed"
-        raw.append((spec, state, step, timed_steps, seconds, pace, detail))
-    paces = sorted(p for *_, p, _ in raw if p is not None)
+        raw.append((spec, state, step, timed_steps, seconds, pace, detail, discarded))
+    paces = sorted(p for *_, p, _, _ in raw if p is not None)
     typical = paces[len(paces) // 2] if paces else None
-    for spec, state, step, logged, seconds, pace, detail in raw:
-        timing = _read_json(root / "runs" / spec.run_id / TIMING_FILE) or {}
-        discarded = float(timing.get("discarded_seconds", 0.0))
+    for spec, state, step, logged, seconds, pace, detail, discarded in raw:
         left = spec.steps - step
         rate = pace if pace is not None else typical
         remaining = 0.0 if left <= 0 else (None if rate is None else left * rate)

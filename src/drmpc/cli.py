@@ -310,10 +310,6 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
     out = Path(args.out or f"results/{args.table}")
     if out.exists() and not out.is_dir():
         raise CLIError(f"--out {out}: exists and is not a folder")
-    for source in args.reuse:
-        # A mistyped source would otherwise just train every run it was meant to copy.
-        if not (Path(source) / "grid.json").is_file():
-            raise CLIError(f"--reuse {source}: the folder holds no grid (grid.json missing)")
     if args.status:
         return _print_grid_status(args.table, specs, baselines, out, args.episodes, args.reuse)
     t0 = time.perf_counter()

@@ -337,9 +337,9 @@ def test_table_grid_runs_only_the_chosen_rows_in_the_paper_order():
         (["--ray-cpus", "0"], "--ray-cpus must be at least 1"),
         (
             ["--reuse", "no-such-grid"],
-            "--reuse no-such-grid: the folder holds no grid (grid.json missing)",
+            "reuse folder no-such-grid holds no grid (grid.json missing)",
         ),
-        (["--reuse", "no-such-grid", "--status"], "--reuse no-such-grid: the folder holds no grid"),
+        (["--reuse", "no-such-grid", "--status"], "reuse folder no-such-grid holds no grid"),
     ],
 )
 def test_cli_rejects_bad_partial_grids_in_one_line(tmp_path, capsys, argv, message):

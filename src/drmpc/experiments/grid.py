@@ -729,12 +729,7 @@ def run_grid(
     if dupes:
         raise ValueError(f"the grid has the run {dupes[0]} twice")
     root = Path(root)
-    sources = [Path(r) for r in reuse]
-    for src in sources:
-        if not (src / GRID_FILE).is_file():
-            raise ValueError(f"reuse folder {src} holds no grid ({GRID_FILE} missing)")
-        if root.exists() and src.resolve() == root.resolve():
-            raise ValueError(f"reuse folder {src} is this grid's own folder")
+    sources = _reuse_sources(reuse, root)
     eval_meta = _eval_meta(eval_scenario, eval_episodes, eval_seed)
     say: Callable[[str], None] = (
         (lambda m: print(m, file=sys.stderr, flush=True)) if verbose else (lambda m: None)
@@ -939,6 +934,17 @@ def _checkpoint_step(path: Path) -> int:
         return 0
 
 
+def _reuse_sources(reuse: Sequence[str | Path], root: Path) -> list[Path]:
+    """The ``reuse`` folders as paths; each must hold a grid, and not be ``root`` itself."""
+    sources = [Path(r) for r in reuse]
+    for src in sources:
+        if not (src / GRID_FILE).is_file():
+            raise ValueError(f"reuse folder {src} holds no grid ({GRID_FILE} missing)")
+        if root.exists() and src.resolve() == root.resolve():
+            raise ValueError(f"reuse folder {src} is this grid's own folder")
+    return sources
+
+
 def grid_status(
     specs: Sequence[RunSpec],
     root: str | Path,
@@ -968,8 +974,12 @@ def grid_status(
 
     Returns:
         One status per baseline, then per run, in grid order.
+
+    Raises:
+        ValueError: a ``reuse`` folder that holds no grid or is this grid's own.
     """
     root = Path(root)
+    reuse = _reuse_sources(reuse, root)
     meta = _eval_meta(eval_scenario, eval_episodes, eval_seed)
     out: list[RunStatus] = []
     for b in baselines:

@@ -119,6 +119,56 @@ def test_seeded_sampling_is_reproducible():
     assert not np.array_equal(a, c)
 
 
+def fill_episodes(buf, episode_lengths, rng):
+    """Chains where each s' is the next s, a fresh start after each episode end."""
+    for length in episode_lengths:
+        s = one_state(rng)
+        for t in range(length):
+            s2 = one_state(rng)
+            buf.add(s, np.zeros(2, dtype=np.float32), float(t), s2, t == length - 1)
+            s = s2
+
+
+def test_checkpoint_keeps_next_states_only_where_they_are_not_the_next_transitions_state():
+    buf = ReplayBuffer(OBS, capacity=10)
+    # 13 transitions in a 10-slot ring: it wraps, and three episodes end in it.
+    fill_episodes(buf, [4, 5, 4], np.random.default_rng(0))
+    # Equal as floats but not as bits: must not be taken from the next row's s.
+    nxt = (buf.position - 3) % 10
+    buf.obs["path"][(nxt + 1) % 10, 0, 0] = 0.0
+    buf.next_obs["path"][nxt, 0, 0] = -0.0
+    state = buf.state_dict()
+    stored = (~state["next_obs_shared"]).nonzero()[0].tolist()
+    # Rows 3 and 8 end episodes, 2 is the newest (its s' is no one's s), and nxt differs in
+    # one sign bit; every other s' is read back from the next row.
+    assert stored == sorted({2, 3, 8, nxt})
+    assert state["next_obs/path"].shape == (len(stored), *buf.next_obs["path"].shape[1:])
+    other = ReplayBuffer(OBS, capacity=10)
+    other.load_state_dict(state)
+    for key in buf.obs:
+        assert buf.next_obs[key].tobytes() == other.next_obs[key].tobytes(), key
+        assert buf.obs[key].tobytes() == other.obs[key].tobytes(), key
+
+
+def test_checkpoint_of_an_empty_buffer_and_of_the_old_layout_load():
+    empty = ReplayBuffer(OBS, capacity=4)
+    restored = ReplayBuffer(OBS, capacity=4)
+    restored.load_state_dict(empty.state_dict())
+    assert len(restored) == 0
+    buf = ReplayBuffer(OBS, capacity=6)
+    fill_episodes(buf, [3, 2], np.random.default_rng(1))
+    # The layout before de-duplication: every row of next_obs, no mask.
+    old = {k: v for k, v in buf.state_dict().items() if not k.startswith("next_obs")}
+    old.update({f"next_obs/{k}": v[: len(buf)].copy() for k, v in buf.next_obs.items()})
+    other = ReplayBuffer(OBS, capacity=6)
+    other.load_state_dict(old)
+    for key in buf.next_obs:
+        np.testing.assert_array_equal(other.next_obs[key][:5], buf.next_obs[key][:5])
+    bad = dict(buf.state_dict(), next_obs_shared=np.ones(3, dtype=bool))
+    with pytest.raises(ValueError, match="next_obs_shared"):
+        ReplayBuffer(OBS, capacity=6).load_state_dict(bad)
+
+
 def test_empty_buffer_refuses_to_sample():
     with pytest.raises(ValueError):
         ReplayBuffer(OBS, capacity=4).sample(1, np.random.default_rng(0))

@@ -9,6 +9,7 @@ from drmpc.cli import _print_grid_status, main
 from drmpc.config_io import to_dict
 from drmpc.experiments.grid import (
     ABLATIONS,
+    PACE_MIN_FRACTION,
     RunSpec,
     find_reusable,
     grid_status,
@@ -416,6 +417,28 @@ def test_status_of_a_complete_grid_reads_each_runs_evaluation(table1):
     # Another evaluation (more episodes) is not this grid's: every run must be evaluated again.
     other = grid_status(table1_grid(1, STEPS), root, eval_episodes=3, base_overrides=FAST)
     assert {r.state for r in other} == {"to evaluate"}
+
+
+def test_status_estimates_a_run_in_warm_up_at_the_settled_runs_pace(tmp_path):
+    # Steps before the first update are cheap: a run that has timed only those must not
+    # promise its whole budget at their pace while other runs know better.
+    steps = 1000
+    early = RunSpec("base", "dr-mpc", 0, steps)
+    settled = RunSpec("base", "dr-mpc", 1, steps)
+    runs = tmp_path / "runs"
+    for spec, timing in (
+        (early, '{"train_seconds": 0.5, "step": 50}'),
+        (settled, '{"train_seconds": 60.0, "step": 300}'),
+    ):
+        (runs / spec.run_id).mkdir(parents=True)
+        (runs / spec.run_id / "timing.json").write_text(timing)
+    rows = {r.run_id: r for r in grid_status([early, settled], tmp_path, base_overrides=FAST)}
+    assert 50 < PACE_MIN_FRACTION * steps <= 300
+    assert rows["base-seed0"].remaining_seconds == pytest.approx(steps * 0.2)
+    assert rows["base-seed1"].remaining_seconds == pytest.approx(steps * 0.2)
+    # Alone, the early run's own pace is all there is.
+    alone = {r.run_id: r for r in grid_status([early], tmp_path, base_overrides=FAST)}
+    assert alone["base-seed0"].remaining_seconds == pytest.approx(steps * 0.01)
 
 
 def test_status_reports_each_state_and_estimates_the_time_left(tmp_path, capsys):

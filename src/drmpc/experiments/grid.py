@@ -85,6 +85,14 @@ ERROR_FILE = "error.txt"
 GRID_FILE = "grid.json"
 REUSED_FILE = "reused.json"
 CHECKPOINT_FILE = "checkpoint.pt"
+PACE_MIN_FRACTION = 0.1
+"""Share of its budget a run must have timed before ``grid_status`` trusts its own pace.
+
+A run's first data steps are collected before any update (the warm-up, and until the buffer
+holds a batch), so a run a few hundred steps in looks several times faster than it will be:
+a fresh Table II run timed its first 250 steps at 0.07 s each, against about 0.3 s
+per step once updating.
+"""
 
 Override = tuple[str, Any]
 
@@ -902,8 +910,9 @@ class RunStatus:
         steps: the run's data budget (0 for baselines).
         train_seconds: training wall time spent so far, killed sessions included.
         remaining_seconds: estimated training time left, at this run's own pace so far or,
-            before it has one, at the median pace of the grid's other runs; ``None`` when
-            nothing is known.
+            before it has timed :data:`PACE_MIN_FRACTION` of its budget, at the median pace
+            of the grid's runs that have (its own when none has); ``None`` when nothing is
+            known.
         sr: the evaluation's success rate, when evaluated.
         detail: the error or conflict, one line; for a run copied from another grid,
             ``reused from <folder>``.
@@ -987,7 +996,7 @@ def grid_status(
         done = _eval_matches(path, meta)
         sr = (_read_json(path / EVAL_FILE) or {}).get("sr") if done else None
         out.append(RunStatus(b, "complete" if done else "not started", 0, 0, 0, 0.0, None, sr))
-    raw: list[tuple[RunSpec, str, int, int, float, float | None, str, float]] = []
+    raw: list[tuple[RunSpec, str, int, int, float, float | None, bool, str, float]] = []
     for spec in specs:
         path = root / "runs" / spec.run_id
         timing = _read_json(path / TIMING_FILE) or {}
@@ -995,10 +1004,23 @@ def grid_status(
         discarded = float(timing.get("discarded_seconds", 0.0))
         timed_steps = int(timing.get("step", 0))
         pace = seconds / timed_steps if timed_steps > 0 and seconds > 0 else None
+        settled = timed_steps >= PACE_MIN_FRACTION * spec.steps
         try:
             job, _ = _plan_run(spec, root, base_overrides, meta, verbose=False)
         except ValueError as exc:
-            raw.append((spec, "conflict", 0, timed_steps, seconds, pace, _one_line(exc), discarded))
+            raw.append(
+                (
+                    spec,
+                    "conflict",
+                    0,
+                    timed_steps,
+                    seconds,
+                    pace,
+                    settled,
+                    _one_line(exc),
+                    discarded,
+                )
+            )
             continue
         action = "skipped" if job is None else job.action
         if action != "skipped" and _is_locked(path):
@@ -1028,12 +1050,12 @@ def grid_status(
         }[action]
         if detail and state not in ("complete", "to reuse", "running"):
             state = "failed"
-        raw.append((spec, state, step, timed_steps, seconds, pace, detail, discarded))
-    paces = sorted(p for *_, p, _, _ in raw if p is not None)
+        raw.append((spec, state, step, timed_steps, seconds, pace, settled, detail, discarded))
+    paces = sorted(p for *_, p, ok, _, _ in raw if p is not None and ok)
     typical = paces[len(paces) // 2] if paces else None
-    for spec, state, step, logged, seconds, pace, detail, discarded in raw:
+    for spec, state, step, logged, seconds, pace, settled, detail, discarded in raw:
         left = spec.steps - step
-        rate = pace if pace is not None else typical
+        rate = pace if pace is not None and (settled or typical is None) else typical
         remaining = 0.0 if left <= 0 else (None if rate is None else left * rate)
         sr = None
         if state == "complete":

@@ -214,6 +214,12 @@ def _cmd_train(args: argparse.Namespace) -> int:
         raise CLIError("--updates is for offline training; use it with --from-log")
     if args.resume:
         trainer = Trainer(ExperimentConfig(), args.resume, resume=True, progress=not args.quiet)
+        if trainer.machine_changes:
+            _eprint(
+                f"note: {Path(args.resume) / 'checkpoint.pt'} was written on another machine or "
+                f"software ({'; '.join(trainer.machine_changes)}); the run continues from it, "
+                "but need not be bit-identical to an uninterrupted run"
+            )
     else:
         cfg = ExperimentConfig(
             train=TrainConfig(model=args.model, steps=args.steps, seed=args.seed)

@@ -20,7 +20,8 @@ from drmpc.experiments.grid import (
     table_grid,
 )
 from drmpc.experiments.tables import collect_rows, format_markdown, write_tables
-from drmpc.rl.io import read_metrics
+from drmpc.rl.io import load_checkpoint, read_metrics, save_checkpoint
+from drmpc.rl.provenance import machine_info
 from drmpc.rl.trainer import ExperimentConfig, Trainer
 from drmpc.sim.config import RewardConfig
 
@@ -230,6 +231,9 @@ def test_interrupted_run_resumes_and_a_failing_run_does_not_stop_the_grid(tmp_pa
         Trainer(spec_config(good, FAST), run, progress=False).run(on_step=kill)
     assert (run / "checkpoint.pt").is_file() and not (run / "final.pt").exists()
     snapshot_mtime = (run / "policy_step000020.pt").stat().st_mtime_ns
+    # As if the interrupted session had run on another CPU.
+    state = load_checkpoint(run / "checkpoint.pt", kind="training-state")
+    save_checkpoint(run / "checkpoint.pt", {**state, "machine": {**state["machine"], "cpu": "X"}})
 
     seen = []
     result = run_grid(
@@ -248,6 +252,11 @@ def test_interrupted_run_resumes_and_a_failing_run_does_not_stop_the_grid(tmp_pa
     assert (run / "policy_step000020.pt").stat().st_mtime_ns == snapshot_mtime
     assert [m["step"] for m in read_metrics(run / "metrics.jsonl")] == [10, 20, 30, 40]
     assert (run / "eval.json").is_file()
+    (start,) = json.loads((run / "timing.json").read_text())["starts"]
+    assert (start["from_step"], start["to_step"]) == (20, STEPS) and start["seconds"] > 0
+    here = machine_info()
+    assert start["machine"]["cpu"] == here["cpu"] and start["machine"]["torch"] == here["torch"]
+    assert start["machine_changes"] == [f"cpu: X -> {here['cpu']}"]
     grid = json.loads((tmp_path / "grid.json").read_text())
     assert [r["status"] for r in grid["runs"]] == ["failed", "resumed"]
 

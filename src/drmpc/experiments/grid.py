@@ -7,7 +7,8 @@ A grid is a list of :class:`RunSpec` (a model, a seed, a step budget and config 
     root/runs/<name>-seed<k>/          a drmpc train run folder, plus
         eval.json                      fixed seeded evaluation of final.pt
         timing.json                    wall time of training and evaluation (and of
-                                       starts discarded for want of a checkpoint)
+                                       starts discarded for want of a checkpoint); per
+                                       start, its steps, seconds and machine
         error.txt                      the one-line error of a failed run (then a traceback)
         reused.json                    where a run copied from another grid came from
     root/baselines/<name>/eval.json    non-learned baselines, evaluated once per grid
@@ -355,28 +356,41 @@ def _execute_unchecked(job: _Job) -> RunResult:
             # one, or lost with a checkout that kept only committed files) is compute the
             # table still cost; it is kept apart so the run's own time stays its own.
             discarded += float(old.get("train_seconds", 0.0))
-            prior, sessions = 0.0, 0
+            prior, sessions, starts = 0.0, 0, []
         else:
             trainer = Trainer(ExperimentConfig(), job.path, resume=True, progress=False)
             prior, sessions = float(old.get("train_seconds", 0.0)), int(old.get("sessions", 0))
-        extra = {"discarded_seconds": discarded} if discarded > 0 else {}
+            starts = list(old.get("starts", []))
+        extra: dict[str, Any] = {"discarded_seconds": discarded} if discarded > 0 else {}
         t = trainer.cfg.train
         _say(job, f"{job.action} at step {trainer.start_step} of {t.steps}")
+        start: dict[str, Any] = {"from_step": trainer.start_step, "machine": trainer.machine}
+        if trainer.machine_changes:
+            start["machine_changes"] = trainer.machine_changes
+            _say(
+                job,
+                "checkpoint written on another machine or software "
+                f"({'; '.join(trainer.machine_changes)}): not bit-identical to an "
+                "uninterrupted run from here",
+            )
+
+        def timing_record(step: int, elapsed: float) -> dict[str, Any]:
+            # One entry per start, so a run that spans machines shows where each part ran.
+            this = {**start, "to_step": step, "seconds": elapsed}
+            return {
+                "train_seconds": prior + elapsed,
+                "sessions": sessions + 1,
+                "step": step,
+                **extra,
+                "starts": [*starts, this],
+            }
+
         t0 = time.perf_counter()
         report_every = max(t.checkpoint_every, t.log_every)
 
         def on_step(step: int, m: dict[str, float]) -> None:
             # Written every log record, so the wall time of a killed session still counts.
-            elapsed = time.perf_counter() - t0
-            atomic_write_json(
-                timing_path,
-                {
-                    "train_seconds": prior + elapsed,
-                    "sessions": sessions + 1,
-                    "step": step,
-                    **extra,
-                },
-            )
+            atomic_write_json(timing_path, timing_record(step, time.perf_counter() - t0))
             if step % report_every < t.log_every or step == t.steps:
                 _say(
                     job,
@@ -386,10 +400,7 @@ def _execute_unchecked(job: _Job) -> RunResult:
 
         trainer.run(on_step=on_step)
         train_s = time.perf_counter() - t0
-        atomic_write_json(
-            timing_path,
-            {"train_seconds": prior + train_s, "sessions": sessions + 1, "step": t.steps, **extra},
-        )
+        atomic_write_json(timing_path, timing_record(t.steps, train_s))
     t0 = time.perf_counter()
     summary = _evaluate(policy, job.eval_env, job.eval_meta)
     eval_s = time.perf_counter() - t0

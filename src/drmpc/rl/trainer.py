@@ -31,6 +31,7 @@ from drmpc.obs.builder import Observation
 from drmpc.rl.agents import Agent, AgentConfig, Decision, make_agent
 from drmpc.rl.buffer import ReplayBuffer
 from drmpc.rl.io import MetricsLog, atomic_write_json, load_checkpoint, save_checkpoint
+from drmpc.rl.provenance import machine_changes, machine_info
 from drmpc.safety.heuristic import HeuristicConfig, HeuristicPolicy
 from drmpc.safety.ood import KNNOODDetector, OODConfig
 from drmpc.sim.env import OUTCOMES, EnvConfig, PathCrowdEnv
@@ -325,6 +326,12 @@ class Trainer:
         t = cfg.train
         if t.threads > 0:
             torch.set_num_threads(t.threads)
+        self.machine = machine_info()
+        #: What differs from the machine that wrote the resumed checkpoint (see
+        #: :func:`drmpc.rl.provenance.machine_changes`); empty for a fresh run.
+        self.machine_changes: list[str] = (
+            machine_changes(state.get("machine"), self.machine) if state is not None else []
+        )
         self.device = torch.device(t.device)
         torch.manual_seed(t.seed)
         self.rng = np.random.default_rng(t.seed + 7919)
@@ -369,6 +376,7 @@ class Trainer:
             "learner_count": self.learner_count,
             "episode_returns": list(self.episode_returns),
             "episode_return": self.episode_return,
+            "machine": self.machine,
         }
 
     def _load_state(self, s: dict[str, Any]) -> None:

@@ -46,6 +46,13 @@ def _cmd_learner(args: argparse.Namespace) -> int:
             file=sys.stderr,
             flush=True,
         )
+        if service.machine_changes:
+            print(
+                f"learner: its checkpoint was written on another machine or software "
+                f"({'; '.join(service.machine_changes)})",
+                file=sys.stderr,
+                flush=True,
+            )
     else:
         cfg = ExperimentConfig(
             train=TrainConfig(model=args.model, steps=args.steps, seed=args.seed)

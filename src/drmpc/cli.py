@@ -214,12 +214,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         raise CLIError("--updates is for offline training; use it with --from-log")
     if args.resume:
         trainer = Trainer(ExperimentConfig(), args.resume, resume=True, progress=not args.quiet)
-        if trainer.machine_changes:
-            _eprint(
-                f"note: {Path(args.resume) / 'checkpoint.pt'} was written on another machine or "
-                f"software ({'; '.join(trainer.machine_changes)}); the run continues from it, "
-                "but need not be bit-identical to an uninterrupted run"
-            )
+        _note_machine_changes(args.resume, trainer.machine_changes)
     else:
         cfg = ExperimentConfig(
             train=TrainConfig(model=args.model, steps=args.steps, seed=args.seed)
@@ -234,6 +229,15 @@ def _cmd_train(args: argparse.Namespace) -> int:
     _eprint(f"wrote {final} in {time.perf_counter() - t0:.0f} s")
     print(str(final))
     return 0
+
+
+def _note_machine_changes(folder: str, changes: list[str]) -> None:
+    if changes:
+        _eprint(
+            f"note: {Path(folder) / 'checkpoint.pt'} was written on another machine or "
+            f"software ({'; '.join(changes)}); the run continues from it, "
+            "but need not be bit-identical to an uninterrupted run"
+        )
 
 
 def _is_offline_run(folder: str) -> bool:
@@ -256,6 +260,7 @@ def _train_offline(args: argparse.Namespace) -> int:
         trainer = OfflineTrainer(
             ExperimentConfig(), [], args.resume, resume=True, progress=not args.quiet
         )
+        _note_machine_changes(args.resume, trainer.machine_changes)
     else:
         cfg = ExperimentConfig(train=TrainConfig(model=args.model, seed=args.seed))
         cfg = apply_overrides(cfg, overrides_from_args(args))

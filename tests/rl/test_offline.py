@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from drmpc.cli import main
-from drmpc.rl.io import load_checkpoint, read_metrics
+from drmpc.rl.io import load_checkpoint, read_metrics, save_checkpoint
 from drmpc.rl.offline import OfflineTrainer, fill_buffer
 from drmpc.rl.trainer import ExperimentConfig, TrainConfig
 from drmpc.runtime.experience_log import (
@@ -111,6 +111,7 @@ def test_offline_resume_equals_uninterrupted(mpc_log, tmp_path):
         part.run()
     resumed = OfflineTrainer(ExperimentConfig(), [], tmp_path / "part", resume=True, progress=False)
     assert resumed.done == 10
+    assert resumed.machine_changes == []  # the same machine wrote the checkpoint
     resumed.run()
     a = load_checkpoint(tmp_path / "full/final.pt")["actor"]
     b = load_checkpoint(tmp_path / "part/final.pt")["actor"]
@@ -119,6 +120,15 @@ def test_offline_resume_equals_uninterrupted(mpc_log, tmp_path):
     assert strip(read_metrics(tmp_path / "full/metrics.jsonl")) == strip(
         read_metrics(tmp_path / "part/metrics.jsonl")
     )
+
+
+def test_offline_resume_on_another_cpu_is_reported(mpc_log, tmp_path):
+    OfflineTrainer(small(), [mpc_log], tmp_path / "run", updates=12, progress=False).run()
+    ckpt = tmp_path / "run/checkpoint.pt"
+    state = load_checkpoint(ckpt)
+    save_checkpoint(ckpt, {**state, "machine": {**state["machine"], "cpu": "Other CPU"}})
+    resumed = OfflineTrainer(ExperimentConfig(), [], tmp_path / "run", resume=True, progress=False)
+    assert resumed.machine_changes == [f"cpu: Other CPU -> {resumed.machine['cpu']}"]
 
 
 def test_residual_learner_stores_the_correction(mpc_log):

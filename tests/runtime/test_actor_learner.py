@@ -317,6 +317,7 @@ def test_learner_resume_equals_uninterrupted(tmp_path):
     # Updates start once the buffer holds a batch of 8: transitions 8, 9 and 10, two each.
     assert resumed.transitions == 10 and resumed.updates == 2 * 3
     assert resumed.config.bind == f"ipc://{tmp_path}/b"
+    assert resumed.machine_changes == []  # the same machine wrote the checkpoint
     for tr in feed[10:]:
         resumed.add(tr)
     resumed._finish()

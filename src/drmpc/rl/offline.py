@@ -34,6 +34,7 @@ from drmpc.config_io import from_dict, to_dict
 from drmpc.rl.agents import Agent
 from drmpc.rl.buffer import ReplayBuffer, observation_shapes
 from drmpc.rl.io import MetricsLog, atomic_write_json, load_checkpoint, save_checkpoint
+from drmpc.rl.provenance import machine_changes, machine_info
 from drmpc.rl.trainer import ExperimentConfig, validate
 from drmpc.runtime.experience_log import load_transitions, read_metadata
 from drmpc.safety.ood import KNNOODDetector
@@ -180,6 +181,11 @@ class OfflineTrainer:
         t = cfg.train
         if t.threads > 0:
             torch.set_num_threads(t.threads)
+        self.machine = machine_info()
+        #: What differs from the machine that wrote the resumed checkpoint; empty when fresh.
+        self.machine_changes: list[str] = (
+            machine_changes(state.get("machine"), self.machine) if state is not None else []
+        )
         torch.manual_seed(t.seed)
         self.rng = np.random.default_rng(t.seed + 7919)
         self.device = torch.device(t.device)
@@ -219,6 +225,7 @@ class OfflineTrainer:
                 "agent": self.agent.state_dict(),
                 "rng": self.rng.bit_generator.state,
                 "torch_rng": torch.get_rng_state(),
+                "machine": self.machine,
             },
         )
 

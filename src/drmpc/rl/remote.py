@@ -47,6 +47,7 @@ from drmpc.policy.checkpoint import apply_policy_weights
 from drmpc.rl.agents import Agent, make_agent
 from drmpc.rl.buffer import ReplayBuffer, observation_shapes
 from drmpc.rl.io import MetricsLog, atomic_write_json, load_checkpoint, save_checkpoint
+from drmpc.rl.provenance import machine_changes, machine_info
 from drmpc.rl.trainer import (
     ExperimentConfig,
     Rolling,
@@ -160,6 +161,11 @@ class LearnerService:
         self.progress = progress
         if t.threads > 0:
             torch.set_num_threads(t.threads)
+        self.machine = machine_info()
+        #: What differs from the machine that wrote the resumed checkpoint; empty when fresh.
+        self.machine_changes: list[str] = (
+            machine_changes(state.get("machine"), self.machine) if state is not None else []
+        )
         self.device = torch.device(t.device)
         torch.manual_seed(t.seed)
         self.rng = np.random.default_rng(t.seed + 7919)
@@ -326,6 +332,7 @@ class LearnerService:
             # Publication numbering continues after a resume, so versions never go back.
             "version": self.version,
             "weights_bytes": self.weights_bytes,
+            "machine": self.machine,
         }
         save_checkpoint(self.out / "checkpoint.pt", state)
         save_checkpoint(

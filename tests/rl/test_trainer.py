@@ -73,6 +73,27 @@ def test_resume_equals_uninterrupted(tmp_path, model):
         assert torch.equal(wa[k], wb[k]), k
 
 
+def test_window_pace_covers_each_record_and_adds_up_to_the_process_average(tmp_path):
+    cfg = small(steps=120)
+
+    def kill_after_checkpoint(step, metrics):
+        if step == 80:
+            raise KilledError
+
+    with pytest.raises(KilledError):
+        Trainer(cfg, tmp_path / "run", progress=False).run(on_step=kill_after_checkpoint)
+    Trainer(ExperimentConfig(), tmp_path / "run", resume=True, progress=False).run()
+    # Only the resumed process's records (it started from the step-60 checkpoint).
+    ms = [m for m in read_metrics(tmp_path / "run/metrics.jsonl") if m["step"] > 60]
+    assert [m["step"] for m in ms] == [80, 100, 120]
+    assert all(m["time/window_steps_per_second"] > 0 for m in ms)
+    # Each window's seconds add up to the process's: the first window starts at the resume.
+    seconds = sum(20 / m["time/window_steps_per_second"] for m in ms)
+    assert seconds == pytest.approx(60 / ms[-1]["time/steps_per_second"], rel=1e-9)
+    first = 20 / ms[0]["time/window_steps_per_second"]
+    assert first == pytest.approx(20 / ms[0]["time/steps_per_second"], rel=1e-9)
+
+
 def test_checkpoint_round_trip_gives_identical_deterministic_actions(tmp_path):
     tr = Trainer(small(steps=60), tmp_path / "run", progress=False)
     final = tr.run()

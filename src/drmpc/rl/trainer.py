@@ -447,6 +447,7 @@ class Trainer:
                 dynamic_ncols=True,
             )
         t0 = time.perf_counter()
+        t_log, logged = t0, self.start_step
         timing = {"env": 0.0, "update": 0.0}
         for step in range(self.start_step, t.steps):
             if self.detector is not None and step % self.cfg.ood.refit_every == 0:
@@ -493,8 +494,12 @@ class Trainer:
                     metrics[k] = v / (t.log_every if k.startswith("act/") else n)
                 if self.episode_returns:
                     metrics["rollout/episode_return_mean"] = float(np.mean(self.episode_returns))
-                elapsed = time.perf_counter() - t0
-                metrics["time/steps_per_second"] = (done - self.start_step) / max(elapsed, 1e-9)
+                now = time.perf_counter()
+                metrics["time/steps_per_second"] = (done - self.start_step) / max(now - t0, 1e-9)
+                # The since-start average hides a machine that slows down mid-run; this is
+                # the pace of the steps since the last record alone.
+                metrics["time/window_steps_per_second"] = (done - logged) / max(now - t_log, 1e-9)
+                t_log, logged = now, done
                 metrics["time/env_ms"] = 1000 * timing["env"] / t.log_every
                 metrics["time/update_ms"] = 1000 * timing["update"] / t.log_every
                 timing = {"env": 0.0, "update": 0.0}

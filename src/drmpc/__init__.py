@@ -5,9 +5,14 @@ Real-world Social Navigation" (RA-L 2025): a path-tracking MPC blended with a di
 soft actor-critic policy that learns when and how far to depart from it around people.
 """
 
+from gymnasium.envs.registration import register as _register
+
+from drmpc.threads import set_omp_defaults as _set_omp_defaults
+
 __version__ = "0.1.0"
 
-from gymnasium.envs.registration import register as _register
+# Before anything imports torch or faiss: their OpenMP runtimes read the wait policy once.
+_set_omp_defaults()
 
 # Registered on import so that ``gymnasium.make("drmpc/PathCrowd-v0")`` works after
 # ``import drmpc``; the entry point is resolved lazily.

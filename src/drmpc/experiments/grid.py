@@ -55,6 +55,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from drmpc.threads import AUTO_TORCH_THREADS
+
 if TYPE_CHECKING:
     from drmpc.rl.trainer import ExperimentConfig
 
@@ -1099,7 +1101,8 @@ def _run_pool(
     from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 
     n = min(workers, len(jobs))
-    threads = max(1, available_cores() // n)
+    # Never more than the auto count: a worker beside other programs collapses otherwise.
+    threads = min(max(1, available_cores() // n), AUTO_TORCH_THREADS)
     ctx = multiprocessing.get_context("spawn")
     queue = list(reversed(jobs))
 

@@ -38,6 +38,7 @@ from drmpc.rl.provenance import machine_changes, machine_info
 from drmpc.rl.trainer import ExperimentConfig, validate
 from drmpc.runtime.experience_log import load_transitions, read_metadata
 from drmpc.safety.ood import KNNOODDetector
+from drmpc.threads import configure_torch_threads
 
 STATE_KIND = "offline-training-state"
 
@@ -179,8 +180,7 @@ class OfflineTrainer:
         self.cfg = cfg
         self.logs = [str(p) for p in logs]
         t = cfg.train
-        if t.threads > 0:
-            torch.set_num_threads(t.threads)
+        configure_torch_threads(t.threads)
         self.machine = machine_info()
         #: What differs from the machine that wrote the resumed checkpoint; empty when fresh.
         self.machine_changes: list[str] = (

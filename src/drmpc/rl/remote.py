@@ -72,6 +72,7 @@ from drmpc.runtime.streaming import (
 from drmpc.safety.ood import KNNOODDetector
 from drmpc.sim.env import PathCrowdEnv
 from drmpc.sim.rewards import REWARD_TERMS
+from drmpc.threads import configure_torch_threads
 
 REMOTE_MODELS = ("dr-mpc", "dr-mpc-ood")
 """Models the actor-learner mode trains (the paper trained DR-MPC on its robot)."""
@@ -159,8 +160,7 @@ class LearnerService:
         self.cfg = cfg
         self.config = config or LearnerConfig()
         self.progress = progress
-        if t.threads > 0:
-            torch.set_num_threads(t.threads)
+        configure_torch_threads(t.threads)
         self.machine = machine_info()
         #: What differs from the machine that wrote the resumed checkpoint; empty when fresh.
         self.machine_changes: list[str] = (
@@ -468,6 +468,7 @@ class SimActor:
         self.seed = seed
         self.stream = stream or StreamConfig()
         self.device = torch.device(device)
+        configure_torch_threads(0)  # acting at batch 1 gains nothing from a second thread
         self.agent: Agent | None = None
         """The acting agent (built by :meth:`run` from the learner's first weights)."""
         self.initial_actor: dict[str, torch.Tensor] | None = None

@@ -30,6 +30,7 @@ from drmpc.config_io import from_dict, to_dict
 from drmpc.obs.builder import Observation
 from drmpc.rl.agents import Agent, AgentConfig, Decision, make_agent
 from drmpc.rl.buffer import ReplayBuffer
+from drmpc.rl.diagnostics import critic_check, horizon_steps
 from drmpc.rl.io import MetricsLog, atomic_write_json, load_checkpoint, save_checkpoint
 from drmpc.rl.provenance import machine_changes, machine_info
 from drmpc.safety.heuristic import HeuristicConfig, HeuristicPolicy
@@ -37,6 +38,7 @@ from drmpc.safety.ood import KNNOODDetector, OODConfig
 from drmpc.sim.env import OUTCOMES, EnvConfig, PathCrowdEnv
 from drmpc.sim.rewards import REWARD_TERMS
 from drmpc.sim.snapshot import restore, snapshot
+from drmpc.threads import configure_torch_threads
 
 MODELS = ("dr-mpc", "dr-mpc-ood", "drl", "residual-drl")
 """Models ``drmpc train --model`` accepts (paper Table I's learned rows)."""
@@ -62,7 +64,9 @@ class TrainConfig:
         window: steps of the rolling outcome counts and rewards (ref: 500).
         log_every: data steps between metric records (250, so each window is logged twice).
         device: torch device for the networks (``cpu``; ``cuda`` when available).
-        threads: torch intra-op threads; ``0`` uses every core.
+        threads: torch intra-op threads; ``0`` is auto (:data:`drmpc.threads.AUTO_TORCH_THREADS`,
+            one: a second thread gains little at the paper's sizes and collapses beside
+            other programs).
         tensorboard: also write TensorBoard event files.
     """
 
@@ -131,6 +135,10 @@ causes a collision, DR-MPC also collides 90% of the time", 3% by the end. The po
 action is counterfactual, so it comes from :meth:`PathCrowdEnv.counterfactual_human_check`."""
 
 
+DEPART_TOLERANCE = 1e-3
+"""An executed action farther than this (max norm, m/s or rad/s) from a_MPC departs from it."""
+
+
 class Rolling:
     """Outcome counts and reward sums over the last ``window`` steps."""
 
@@ -140,6 +148,8 @@ class Rolling:
         self.terms: dict[str, deque[float]] = {k: deque(maxlen=window) for k in REWARD_TERMS}
         self.in_dist: deque[float] = deque(maxlen=window)
         self.overridden: deque[float] = deque(maxlen=window)
+        # 1.0 where the executed action departed from a_MPC (by more than DEPART_TOLERANCE).
+        self.departed: deque[float] = deque(maxlen=window)
         # Per step, 1.0 where a CVMM override's counterfactual question had that answer.
         self.cvmm: dict[str, deque[float]] = {k: deque(maxlen=window) for k in CVMM_COUNTS}
 
@@ -149,6 +159,8 @@ class Rolling:
         for o in OUTCOMES:
             out[f"outcomes/{o}"] = float(sum(x == o for x in self.outcomes))
         out["rollout/reward_sum"] = float(sum(self.rewards))
+        if self.departed:
+            out["rollout/departs_from_mpc"] = float(np.mean(self.departed))
         for k, d in self.terms.items():
             out[f"reward/{k}"] = float(sum(d))
         if self.in_dist:
@@ -168,6 +180,7 @@ class Rolling:
             "in_dist": list(self.in_dist),
             "overridden": list(self.overridden),
             "cvmm": {k: list(v) for k, v in self.cvmm.items()},
+            "departed": list(self.departed),
         }
 
     def load_state_dict(self, r: dict[str, Any]) -> None:
@@ -183,6 +196,7 @@ class Rolling:
         cvmm = r.get("cvmm") or {k: [0.0] * len(r["in_dist"]) for k in CVMM_COUNTS}
         for k, v in cvmm.items():
             self.cvmm[k].extend(v)
+        self.departed.extend(r.get("departed", []))
 
 
 def make_heuristic(env_config: EnvConfig, corridor_width: float) -> HeuristicPolicy:
@@ -324,8 +338,7 @@ class Trainer:
         validate(cfg)
         self.cfg = cfg
         t = cfg.train
-        if t.threads > 0:
-            torch.set_num_threads(t.threads)
+        configure_torch_threads(t.threads)
         self.machine = machine_info()
         #: What differs from the machine that wrote the resumed checkpoint (see
         #: :func:`drmpc.rl.provenance.machine_changes`); empty for a fresh run.
@@ -432,6 +445,24 @@ class Trainer:
         for k, v in zip(CVMM_COUNTS, answers, strict=True):
             self.rolling.cvmm[k].append(float(v))
 
+    def _critic_check(self, done: int) -> dict[str, float]:
+        """Q against the realised soft return over the last full window (``critic/*``).
+
+        The window ends :func:`~drmpc.rl.diagnostics.horizon_steps` before ``done`` so that
+        every scored state has the rewards that make up its return; needs an unwrapped buffer.
+        """
+        t = self.cfg.train
+        if self.learner_count == 0 or len(self.buffer) != done:
+            return {}
+        h = horizon_steps(self.agent.learner.config.discount)
+        return critic_check(
+            self.agent,
+            self.buffer,
+            done - h - t.window,
+            done - h,
+            self.agent.learner.config.discount,
+        )
+
     def run(self, on_step: Callable[[int, dict[str, float]], None] | None = None) -> Path:
         """Train to ``cfg.train.steps`` data steps; returns the path of ``final.pt``."""
         t = self.cfg.train
@@ -456,6 +487,9 @@ class Trainer:
             action, decision, overridden = self._choose(step)
             next_obs, reward, terminated, truncated, info = self.env.step(action)
             executed = info["executed_action"]
+            a_mpc = np.asarray(self.obs["mpc_actions"][0], dtype=np.float64)
+            departed = float(np.abs(executed - a_mpc).max() > DEPART_TOLERANCE)
+            self.rolling.departed.append(departed)
             if overridden is not None:
                 self._count_cvmm(overridden, decision, executed)
             self.buffer.add(
@@ -494,6 +528,7 @@ class Trainer:
                     metrics[k] = v / (t.log_every if k.startswith("act/") else n)
                 if self.episode_returns:
                     metrics["rollout/episode_return_mean"] = float(np.mean(self.episode_returns))
+                metrics.update(self._critic_check(done))
                 now = time.perf_counter()
                 metrics["time/steps_per_second"] = (done - self.start_step) / max(now - t0, 1e-9)
                 # The since-start average hides a machine that slows down mid-run; this is

@@ -1,0 +1,89 @@
+"""Reference training curves: a fixed policy run through the training loop's task.
+
+A learned run is judged against the policies it starts from (``mpc``) and falls back on
+(``heuristic``), measured the same way: the same continuous task with soft resets, the same
+seed (hence the same crowd at the start), the same rolling windows and reward terms as
+``metrics.jsonl`` of ``drmpc train``. The curve figure draws these as reference lines.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from drmpc.policies import make_policy
+from drmpc.rl.io import atomic_write_json
+from drmpc.rl.trainer import DEPART_TOLERANCE, Rolling
+from drmpc.sim.env import EnvConfig, PathCrowdEnv
+from drmpc.sim.rewards import REWARD_TERMS
+
+REFERENCE_POLICIES = ("mpc", "heuristic")
+"""Policies :func:`reference_curve` runs (the start and the fallback of DR-MPC)."""
+
+
+def reference_curve(
+    policy: str,
+    steps: int,
+    seed: int = 0,
+    scenario: str = "paper",
+    env_config: EnvConfig | None = None,
+    window: int = 500,
+    log_every: int = 250,
+    on_record: Callable[[dict[str, float]], None] | None = None,
+) -> list[dict[str, float]]:
+    """Run ``policy`` for ``steps`` data steps of the training task; one record per log.
+
+    Args:
+        policy: ``mpc`` or ``heuristic`` (any name :func:`drmpc.policies.make_policy` knows).
+        steps: data steps.
+        seed: the training seed to pair with (``env.reset(seed=seed)`` as the trainer does).
+        scenario: the training scenario.
+        env_config: the simulator configuration (the run's ``env`` config).
+        window: steps of the rolling sums (as ``train.window``).
+        log_every: steps between records (as ``train.log_every``).
+        on_record: receives each record as it is made.
+
+    Returns:
+        Records with ``step`` and the trainer's ``rollout/*``, ``reward/*`` and
+        ``outcomes/*`` keys.
+    """
+    if steps < 1 or window < 1 or log_every < 1:
+        raise ValueError("steps, window and log_every must be at least 1")
+    env = PathCrowdEnv(scenario, env_config or EnvConfig())
+    pol = make_policy(policy, env)
+    rolling = Rolling(window)
+    obs, _ = env.reset(seed=seed)
+    pol.reset()
+    records: list[dict[str, float]] = []
+    for step in range(steps):
+        action = pol.act(obs, env)
+        a_mpc = np.asarray(obs["mpc_actions"][0], dtype=np.float64)
+        obs_next, reward, terminated, truncated, info = env.step(action)
+        executed = info["executed_action"]
+        rolling.departed.append(float(np.abs(executed - a_mpc).max() > DEPART_TOLERANCE))
+        rolling.outcomes.append(info["outcome"])
+        rolling.rewards.append(reward)
+        for k in REWARD_TERMS:
+            rolling.terms[k].append(info[f"reward/{k}"])
+        if terminated or truncated:
+            obs, _ = env.reset(options={"soft": True})
+            pol.reset()
+        else:
+            obs = obs_next
+        done = step + 1
+        if done % log_every == 0 or done == steps:
+            rec: dict[str, float] = {"step": float(done), **rolling.metrics()}
+            records.append(rec)
+            if on_record is not None:
+                on_record(rec)
+    return records
+
+
+def write_reference_curve(
+    path: str | Path, policy: str, records: list[dict[str, float]], **meta: Any
+) -> None:
+    """Save a curve as JSON (``{"policy", "records", **meta}``), atomically."""
+    atomic_write_json(Path(path), {"policy": policy, **meta, "records": records})

@@ -145,6 +145,22 @@ def _scalar_parser(tp: Any) -> Any:
     return parse
 
 
+def _list_parser(item: type) -> Any:
+    one = _scalar_parser(item)
+
+    def parse(text: str) -> tuple[Any, ...]:
+        parts = [p.strip() for p in text.split(",")]
+        if not all(parts):
+            raise argparse.ArgumentTypeError(f"expected a comma-separated list, got {text!r}")
+        try:
+            return tuple(one(p) for p in parts)
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(f"bad list item in {text!r}: {exc}") from None
+
+    parse.__name__ = f"list of {item.__name__}"
+    return parse
+
+
 def add_config_arguments(parser: argparse.ArgumentParser, cls: type, prefix: str = "") -> None:
     """Add ``--<prefix><field>`` options for every scalar field of a dataclass tree."""
     hints = get_type_hints(cls)
@@ -156,15 +172,21 @@ def add_config_arguments(parser: argparse.ArgumentParser, cls: type, prefix: str
         if dataclasses.is_dataclass(base):
             add_config_arguments(parser, typing.cast(type, base), f"{name}.")
             continue
-        if get_origin(base) is tuple:
-            continue  # tuples are set through a config file, not the command line
         default = f.default if f.default is not dataclasses.MISSING else None
+        if get_origin(base) is tuple:
+            # A tuple of one scalar type (``tuple[float, ...]``): a comma-separated list.
+            args = [a for a in typing.get_args(base) if a is not Ellipsis]
+            if len(set(args)) != 1 or args[0] not in (int, float, str):
+                continue  # other tuples are set through a config file
+            parse, metavar = _list_parser(args[0]), f"{args[0].__name__.upper()},..."
+        else:
+            parse, metavar = _scalar_parser(tp), getattr(base, "__name__", "VALUE").upper()
         parser.add_argument(
             f"--{name}",
             dest=f"cfg:{name}",
-            type=_scalar_parser(tp),
+            type=parse,
             default=argparse.SUPPRESS,
-            metavar=getattr(base, "__name__", "VALUE").upper(),
+            metavar=metavar,
             # argparse %-formats help strings: escape the docstrings' own percent signs.
             help=f"{docs.get(f.name, '')} [default: {default}]".strip().replace("%", "%%"),
         )

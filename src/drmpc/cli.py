@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 EXIT_USAGE = 2
+EXIT_INTERRUPTED = 130
 
 
 class CLIError(Exception):
@@ -206,14 +207,30 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 
 def _cmd_train(args: argparse.Namespace) -> int:
     from drmpc.config_io import apply_overrides, overrides_from_args
-    from drmpc.rl.trainer import ExperimentConfig, TrainConfig, Trainer
+    from drmpc.rl.trainer import (
+        ExperimentConfig,
+        TrainConfig,
+        Trainer,
+        TrainingInterruptedError,
+    )
 
     if args.from_log or (args.resume and _is_offline_run(args.resume)):
         return _train_offline(args)
     if args.updates is not None:
         raise CLIError("--updates is for offline training; use it with --from-log")
+    if args.restart and not args.resume:
+        raise CLIError("--restart goes with --resume DIR (it starts DIR's run over)")
     if args.resume:
-        trainer = Trainer(ExperimentConfig(), args.resume, resume=True, progress=not args.quiet)
+        fresh = args.restart and not (Path(args.resume) / "checkpoint.pt").is_file()
+        trainer = Trainer(
+            ExperimentConfig(),
+            args.resume,
+            resume=True,
+            progress=not args.quiet,
+            restart=args.restart,
+        )
+        if fresh:
+            _eprint(f"{args.resume} has no checkpoint: starting its run over from step 0")
         _note_machine_changes(args.resume, trainer.machine_changes)
     else:
         cfg = ExperimentConfig(
@@ -225,7 +242,11 @@ def _cmd_train(args: argparse.Namespace) -> int:
             raise CLIError(f"{out} already holds a run; use --resume {out} or another --out")
         trainer = Trainer(cfg, out, progress=not args.quiet)
     t0 = time.perf_counter()
-    final = trainer.run()
+    try:
+        final = trainer.run()
+    except TrainingInterruptedError as exc:
+        _eprint(f"drmpc: {exc}")
+        return EXIT_INTERRUPTED
     _eprint(f"wrote {final} in {time.perf_counter() - t0:.0f} s")
     print(str(final))
     return 0
@@ -464,6 +485,11 @@ def build_parser(with_train_options: bool = True) -> argparse.ArgumentParser:
     tr.add_argument("--seed", type=int, default=0, help="seed of the run")
     tr.add_argument("--out", default=None, help="run folder (default runs/<model>-seed<seed>)")
     tr.add_argument("--resume", default=None, metavar="DIR", help="continue the run in DIR")
+    tr.add_argument(
+        "--restart",
+        action="store_true",
+        help="with --resume DIR: start DIR's run over if it has no checkpoint yet",
+    )
     tr.add_argument("--quiet", action="store_true", help="no progress bar")
     tr.add_argument(
         "--from-log",
@@ -584,7 +610,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_USAGE
     except KeyboardInterrupt:
         _eprint("drmpc: interrupted")
-        return 130
+        return EXIT_INTERRUPTED
     except Exception as exc:  # an internal error: still one line unless asked for more
         if os.environ.get("DRMPC_DEBUG"):
             raise

@@ -47,6 +47,7 @@ def make_policy(name: str, env: PathCrowdEnv) -> Policy:
 
     Raises:
         ValueError: an unknown name that is not an existing file.
+        FileNotFoundError: a checkpoint path (``*.pt`` or with a folder) that does not exist.
     """
     if name == "mpc":
         return MPCPolicy()
@@ -56,10 +57,13 @@ def make_policy(name: str, env: PathCrowdEnv) -> Policy:
         return OrcaRobotPolicy(env)
     if name == "heuristic":
         return heuristic_policy_for(env)
-    if FsPath(name).is_file():
+    path = FsPath(name)
+    if path.is_file():
         from drmpc.policy.checkpoint import load_policy
 
         return load_policy(name, env)
+    if path.suffix == ".pt" or len(path.parts) > 1:
+        raise FileNotFoundError(f"no such file: {name} (policy: a checkpoint of 'drmpc train')")
     raise ValueError(
         f"unknown policy {name!r}: use one of {', '.join(BUILTIN_POLICIES)} "
         "or the path of a checkpoint written by 'drmpc train'"

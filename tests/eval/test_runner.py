@@ -59,6 +59,13 @@ def test_simulate_json_contract():
     assert np.isclose(
         d["sr"] + d["edr"] + d["shrr"] + d["scrr"] + d["atr"] + d.get("timeout", 0), 1
     )
+    # The return under the reward: its terms add up to it, per episode.
+    assert set(d["return_terms"]) == {
+        "path_advancement", "deviation", "goal", "corridor_collision", "actuation",
+        "human_collision", "disturbance",
+    }  # fmt: skip
+    assert d["return"] == pytest.approx(sum(d["return_terms"].values()))
+    assert d["return_terms"]["disturbance"] == pytest.approx(-d["disturbance"])
 
 
 @pytest.mark.parametrize(
@@ -70,7 +77,7 @@ def test_simulate_json_contract():
         (["simulate", "--render", "x.png"], ".gif or .mp4"),
         (["simulate", "--render", "/no/such/x.gif"], "folder /no/such does not exist"),
         (["simulate", "--log", "/no/such/x.mcap"], "--log /no/such/x.mcap: folder /no/such"),
-        (["evaluate", "--policy", "/no/such.pt"], "unknown policy"),
+        (["evaluate", "--policy", "/no/such.pt"], "no such file: /no/such.pt"),
     ],
 )
 def test_bad_input_is_one_line_no_traceback(args, needle):

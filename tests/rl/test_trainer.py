@@ -164,7 +164,7 @@ def test_training_curve_figure(tmp_path):
 
     Trainer(small("dr-mpc-ood", steps=40), tmp_path / "a", progress=False).run()
     model, data = load_run(tmp_path / "a")
-    assert model == "dr-mpc-ood" and list(data["step"]) == [20, 40]
+    assert model == "dr-mpc-ood" and list(data["step"]) == [10, 20, 40]
     assert "ood/in_distribution_fraction" in data
     out = plot_training_curves([tmp_path / "a"], tmp_path / "fig.png")
     assert out.stat().st_size > 10_000
@@ -221,3 +221,73 @@ def test_cvmm_counts_ask_the_counterfactual_at_every_override(tmp_path, monkeypa
     fresh = Rolling(4)
     fresh.load_state_dict(state)
     assert {k: list(v) for k, v in fresh.cvmm.items()} == {k: [0.0, 0.0] for k in CVMM_COUNTS}
+
+
+def test_resume_without_checkpoint_is_an_error_unless_restart(tmp_path):
+    cfg = small(steps=40, checkpoint_every=1000, checkpoint_minutes=0.0)
+
+    def kill(step, metrics):
+        if step == 20:
+            raise KilledError
+
+    with pytest.raises(KilledError):
+        Trainer(cfg, tmp_path / "run", progress=False).run(on_step=kill)
+    assert not (tmp_path / "run/checkpoint.pt").exists()
+    with pytest.raises(FileNotFoundError, match="--restart"):
+        Trainer(ExperimentConfig(), tmp_path / "run", resume=True, progress=False)
+    again = Trainer(ExperimentConfig(), tmp_path / "run", resume=True, progress=False, restart=True)
+    assert again.start_step == 0 and again.cfg.train.steps == 40
+
+
+def test_time_based_checkpoint_between_step_checkpoints(tmp_path):
+    # A tiny interval: every step is "long enough" after the previous save.
+    cfg = small(steps=60, checkpoint_every=1000, checkpoint_minutes=1e-6)
+
+    def kill(step, metrics):
+        if step == 40:
+            raise KilledError
+
+    with pytest.raises(KilledError):
+        Trainer(cfg, tmp_path / "run", progress=False).run(on_step=kill)
+    state = load_checkpoint(tmp_path / "run/checkpoint.pt", kind="training-state")
+    assert state["step"] == 39  # saved after step 39; step 40 died in its log callback
+    assert not list((tmp_path / "run").glob("policy_step*.pt"))  # time saves skip snapshots
+    resumed = Trainer(ExperimentConfig(), tmp_path / "run", resume=True, progress=False)
+    assert resumed.start_step == 39
+
+
+def test_first_records_come_before_log_every(tmp_path):
+    cfg = small(steps=30)
+    cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, log_every=25))
+    Trainer(cfg, tmp_path / "run", progress=False).run()
+    assert [m["step"] for m in read_metrics(tmp_path / "run/metrics.jsonl")] == [10, 25, 30]
+
+
+def test_default_threads_is_one_intra_op_thread(tmp_path):
+    from drmpc.threads import resolve_threads
+
+    before = torch.get_num_threads()
+    try:
+        cfg = small(steps=10)
+        cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, threads=0))
+        Trainer(cfg, tmp_path / "run", progress=False)
+        assert torch.get_num_threads() == resolve_threads(0) == 1
+        assert resolve_threads(3) == 3
+        with pytest.raises(ValueError, match="threads"):
+            resolve_threads(-1)
+    finally:
+        torch.set_num_threads(before)
+
+
+def test_critic_check_reports_q_against_the_realised_return(tmp_path):
+    cfg = small(steps=200)
+    cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, log_every=100))
+    Trainer(cfg, tmp_path / "run", progress=False).run()
+    last = read_metrics(tmp_path / "run/metrics.jsonl")[-1]
+    # Window 40 ending 90 steps (the gamma = 0.95 horizon) before step 200.
+    assert last["critic/states"] == 40
+    assert last["critic/overestimation"] == pytest.approx(
+        last["critic/q"] - last["critic/return_soft"], rel=1e-6
+    )
+    assert all(np.isfinite(v) for v in last.values())
+    assert 0.0 <= last["rollout/departs_from_mpc"] <= 1.0

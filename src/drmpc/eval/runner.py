@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from typing import Any, Protocol
 
 import numpy as np
 
 from drmpc.obs.builder import Observation
 from drmpc.sim.env import PathCrowdEnv
+from drmpc.sim.rewards import REWARD_TERMS
 
 EVAL_SEED_OFFSET = 1_000_003
 """Evaluation seeds are ``EVAL_SEED_OFFSET + 1000 * seed + episode``; training seeds are
@@ -55,6 +56,7 @@ class EpisodeRecord:
         distance_travelled: metres the robot drove.
         path_irregularity: total absolute heading change per metre driven, rad/m.
         jerk: mean absolute linear jerk, m/s^3 (second difference of the executed speed).
+        reward_terms: the episode's sum of each reward term (``reward`` is their total).
     """
 
     scenario: str
@@ -74,6 +76,7 @@ class EpisodeRecord:
     distance_travelled: float = 0.0
     path_irregularity: float = 0.0
     jerk: float = 0.0
+    reward_terms: dict[str, float] = field(default_factory=dict)
 
 
 def run_episode(
@@ -108,6 +111,7 @@ def run_episode(
     info: dict[str, Any] = {}
     poses = [env.pose]
     speeds: list[float] = []
+    terms = dict.fromkeys(REWARD_TERMS, 0.0)
     contact = env.config.robot.radius + env.config.crowd.radius
     while True:
         action = policy.act(obs, env)
@@ -119,6 +123,8 @@ def run_episode(
         poses.append(env.pose)
         speeds.append(float(info["executed_action"][0]))
         total_reward += reward
+        for k in terms:
+            terms[k] += float(info[f"reward/{k}"])
         total_dev += info["deviation"]
         total_dist += -info["reward/disturbance"]
         min_d = min(min_d, info["min_human_distance"])
@@ -156,6 +162,7 @@ def run_episode(
         distance_travelled=travelled,
         path_irregularity=turning / travelled if travelled > 1e-6 else 0.0,
         jerk=jerk,
+        reward_terms=terms,
     )
 
 
@@ -213,7 +220,7 @@ def run_episodes(
 
 
 def summarise(records: Sequence[EpisodeRecord]) -> dict[str, Any]:
-    """Outcome rates, NNT, disturbance and deviation (design.md's JSON keys).
+    """Outcome rates, NNT, disturbance, deviation and return (design.md's JSON keys).
 
     The rates of the five outcomes (and ``timeout``, present only when an episode was
     truncated) sum to 1. ``nnt`` is ``None`` when no episode succeeded.
@@ -236,6 +243,14 @@ def summarise(records: Sequence[EpisodeRecord]) -> dict[str, Any]:
     out["nnt"] = float(np.mean(nnts)) if nnts else None
     out["disturbance"] = float(np.mean([r.disturbance for r in records])) if n else 0.0
     out["deviation"] = float(np.mean([r.deviation for r in records])) if n else 0.0
+    # The objective itself: the return under the environment's reward (the paper's by default).
+    steps = sum(r.steps for r in records)
+    out["return"] = float(np.mean([r.reward for r in records])) if n else 0.0
+    out["return_per_step"] = float(sum(r.reward for r in records) / steps) if steps else 0.0
+    out["return_terms"] = {
+        k: float(np.mean([r.reward_terms.get(k, 0.0) for r in records])) if n else 0.0
+        for k in REWARD_TERMS
+    }
     if n:
         # Social-navigation metrics after Francis et al. 2023 (means over episodes).
         ttc = np.array([r.min_time_to_collision for r in records])
@@ -264,7 +279,18 @@ def records_to_dicts(records: Sequence[EpisodeRecord]) -> list[dict[str, Any]]:
     return [asdict(r) for r in records]
 
 
-SUMMARY_KEYS = ("sr", "edr", "shrr", "scrr", "atr", "nnt", "disturbance", "deviation")
+SUMMARY_KEYS = (
+    "sr",
+    "edr",
+    "shrr",
+    "scrr",
+    "atr",
+    "nnt",
+    "disturbance",
+    "deviation",
+    "return",
+    "return_per_step",
+)
 
 
 def mean_ci95(values: Sequence[float]) -> tuple[float | None, float | None]:

@@ -165,10 +165,19 @@ class MetricsLog:
         if tensorboard:
             from torch.utils.tensorboard import SummaryWriter
 
-            self._tb = SummaryWriter(
-                str(Path(out_dir) / "tb"),
-                purge_step=None if resume_step is None else resume_step + 1,
-            )
+            # One event file per run: a resume rewrites the kept records into a new file and
+            # removes the old ones, instead of adding a file per restart.
+            tb_dir = Path(out_dir) / "tb"
+            old = sorted(tb_dir.glob("events.out.tfevents.*")) if tb_dir.is_dir() else []
+            self._tb = SummaryWriter(str(tb_dir))
+            for line in kept:
+                rec = json.loads(line)
+                step = int(rec.pop("step"))
+                for k, v in rec.items():
+                    self._tb.add_scalar(k, float(v), step)
+            self._tb.flush()
+            for f in old:
+                f.unlink(missing_ok=True)
 
     def write(self, step: int, metrics: Mapping[str, float]) -> None:
         """Append one record."""

@@ -16,9 +16,12 @@ and, with the same seed, reproduces the uninterrupted run.
 from __future__ import annotations
 
 import json
+import signal
+import threading
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -61,6 +64,8 @@ class TrainConfig:
         buffer_capacity: replay capacity (ref: 37,500, so nothing is evicted).
         checkpoint_every: data steps between resumable checkpoints and policy snapshots
             (not in the paper; 2,500).
+        checkpoint_minutes: also write the resumable checkpoint when this many minutes have
+            passed since the last one (0: off; 10), so a kill loses little of a slow run.
         window: steps of the rolling outcome counts and rewards (ref: 500).
         log_every: data steps between metric records (250, so each window is logged twice).
         device: torch device for the networks (``cpu``; ``cuda`` when available).
@@ -79,6 +84,7 @@ class TrainConfig:
     warmup_steps: int = 100
     buffer_capacity: int = 37_500
     checkpoint_every: int = 2_500
+    checkpoint_minutes: float = 10.0
     window: int = 500
     log_every: int = 250
     device: str = "cpu"
@@ -120,6 +126,10 @@ def validate(cfg: ExperimentConfig) -> None:
             raise ValueError(f"train.{name} must be at least 1, got {getattr(t, name)}")
     if t.updates_per_step < 0 or t.warmup_steps < 0:
         raise ValueError("train.updates_per_step and train.warmup_steps must be >= 0")
+    if not t.checkpoint_minutes >= 0.0:
+        raise ValueError(f"train.checkpoint_minutes must be >= 0, got {t.checkpoint_minutes}")
+    if t.threads < 0:
+        raise ValueError(f"train.threads must be >= 0 (0 = auto), got {t.threads}")
     if t.device.startswith("cuda") and not torch.cuda.is_available():
         raise ValueError(f"train.device is {t.device!r} but no CUDA device is available")
 
@@ -197,6 +207,51 @@ class Rolling:
         for k, v in cvmm.items():
             self.cvmm[k].extend(v)
         self.departed.extend(r.get("departed", []))
+
+
+EARLY_LOG_STEPS = (10, 50, 100)
+"""Data steps with a metrics record before the first ``log_every`` one, so that a new run
+shows its pace and first rewards within seconds."""
+
+
+class TrainingInterruptedError(Exception):
+    """Training stopped on SIGINT or SIGTERM after saving a resumable checkpoint.
+
+    Attributes:
+        step: the data step the checkpoint holds.
+        folder: the run folder (resume with ``drmpc train --resume folder``).
+    """
+
+    def __init__(self, step: int, folder: Path):
+        super().__init__(
+            f"interrupted at step {step:,}; checkpoint saved in {folder / 'checkpoint.pt'}; "
+            f"continue with: drmpc train --resume {folder}"
+        )
+        self.step = step
+        self.folder = folder
+
+
+@contextmanager
+def stop_requests() -> Iterator[list[int]]:
+    """Turn SIGINT and SIGTERM into a request the loop honours at the end of its step.
+
+    Yields a list that receives the signal numbers. Outside the main thread (signals cannot be
+    handled there) the list simply stays empty. The previous handlers come back afterwards.
+    """
+    got: list[int] = []
+    if threading.current_thread() is not threading.main_thread():
+        yield got
+        return
+
+    def handler(signum: int, _frame: object) -> None:
+        got.append(signum)
+
+    previous = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield got
+    finally:
+        for sig, h in previous.items():
+            signal.signal(sig, h)
 
 
 def make_heuristic(env_config: EnvConfig, corridor_width: float) -> HeuristicPolicy:
@@ -314,6 +369,8 @@ class Trainer:
         out_dir: run folder (created).
         resume: continue from ``out_dir/checkpoint.pt`` (the saved config is used).
         progress: show a progress bar on stderr.
+        restart: with ``resume``, start the saved config over from step 0 when the folder has
+            no checkpoint yet (otherwise that is an error).
     """
 
     def __init__(
@@ -322,6 +379,7 @@ class Trainer:
         out_dir: str | Path,
         resume: bool = False,
         progress: bool = True,
+        restart: bool = False,
     ):
         self.out = Path(out_dir)
         self.start_step = 0
@@ -335,6 +393,11 @@ class Trainer:
             if ckpt.is_file():
                 state = load_checkpoint(ckpt, kind="training-state")
                 self.start_step = int(state["step"])
+            elif not restart:
+                raise FileNotFoundError(
+                    f"cannot resume: {ckpt} does not exist (the run stopped before its first "
+                    "checkpoint); add --restart to start it over from step 0"
+                )
         validate(cfg)
         self.cfg = cfg
         t = cfg.train
@@ -410,10 +473,12 @@ class Trainer:
     def _policy_payload(self, step: int) -> dict[str, Any]:
         return policy_payload(self.cfg, self.agent, self.detector, step)
 
-    def save(self, step: int) -> None:
-        """Write the resumable checkpoint and a policy snapshot for ``step``."""
+    def save(self, step: int, snapshot_policy: bool = True) -> None:
+        """Write the resumable checkpoint (and a policy snapshot) for ``step``."""
         save_checkpoint(self.out / "checkpoint.pt", self._state(step))
-        save_checkpoint(self.out / f"policy_step{step:06d}.pt", self._policy_payload(step))
+        if snapshot_policy:
+            save_checkpoint(self.out / f"policy_step{step:06d}.pt", self._policy_payload(step))
+        self._last_save = time.monotonic()
 
     # --------------------------------------------------------------- loop
     def _refit_ood(self, step: int) -> None:
@@ -464,8 +529,19 @@ class Trainer:
         )
 
     def run(self, on_step: Callable[[int, dict[str, float]], None] | None = None) -> Path:
-        """Train to ``cfg.train.steps`` data steps; returns the path of ``final.pt``."""
+        """Train to ``cfg.train.steps`` data steps; returns the path of ``final.pt``.
+
+        Raises:
+            TrainingInterruptedError: on SIGINT or SIGTERM, after checkpointing the current step.
+        """
+        with stop_requests() as stop:
+            return self._run(on_step, stop)
+
+    def _run(
+        self, on_step: Callable[[int, dict[str, float]], None] | None, stop: list[int]
+    ) -> Path:
         t = self.cfg.train
+        self._last_save = time.monotonic()
         bar = None
         if self.progress:
             from tqdm import tqdm
@@ -521,11 +597,13 @@ class Trainer:
             for k, v in decision.metrics.items():
                 self.learner_sums["act/" + k] = self.learner_sums.get("act/" + k, 0.0) + v
             done = step + 1
-            if done % t.log_every == 0 or done == t.steps:
+            early = done in EARLY_LOG_STEPS and done < t.log_every
+            if done % t.log_every == 0 or done == t.steps or early:
                 metrics = self.rolling.metrics()
                 n = max(self.learner_count, 1)
+                since = done - logged
                 for k, v in self.learner_sums.items():
-                    metrics[k] = v / (t.log_every if k.startswith("act/") else n)
+                    metrics[k] = v / (since if k.startswith("act/") else n)
                 if self.episode_returns:
                     metrics["rollout/episode_return_mean"] = float(np.mean(self.episode_returns))
                 metrics.update(self._critic_check(done))
@@ -535,8 +613,8 @@ class Trainer:
                 # the pace of the steps since the last record alone.
                 metrics["time/window_steps_per_second"] = (done - logged) / max(now - t_log, 1e-9)
                 t_log, logged = now, done
-                metrics["time/env_ms"] = 1000 * timing["env"] / t.log_every
-                metrics["time/update_ms"] = 1000 * timing["update"] / t.log_every
+                metrics["time/env_ms"] = 1000 * timing["env"] / since
+                metrics["time/update_ms"] = 1000 * timing["update"] / since
                 timing = {"env": 0.0, "update": 0.0}
                 self.learner_sums, self.learner_count = {}, 0
                 self.log.write(done, metrics)
@@ -544,10 +622,22 @@ class Trainer:
                     bar.set_postfix(_postfix(metrics), refresh=False)
                 if on_step is not None:
                     on_step(done, metrics)
-            if done % t.checkpoint_every == 0 and done < t.steps:
-                self.save(done)
             if bar is not None:
                 bar.update(1)
+            if done < t.steps and stop:
+                if bar is not None:
+                    bar.close()
+                self.save(done, snapshot_policy=False)
+                self.log.close()
+                raise TrainingInterruptedError(done, self.out)
+            if done % t.checkpoint_every == 0 and done < t.steps:
+                self.save(done)
+            elif (
+                t.checkpoint_minutes > 0
+                and done < t.steps
+                and time.monotonic() - self._last_save >= 60.0 * t.checkpoint_minutes
+            ):
+                self.save(done, snapshot_policy=False)
         if bar is not None:
             bar.close()
         self.save(t.steps)

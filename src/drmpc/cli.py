@@ -61,6 +61,8 @@ def _run_policy(
     render: str | None,
     env_config: Any = None,
     log: str | None = None,
+    sample: bool = False,
+    records_out: list[Any] | None = None,
 ) -> dict[str, Any]:
     from drmpc.eval.runner import EpisodeRecord, run_episodes, summarise_by_scenario
     from drmpc.policies import make_policy
@@ -125,7 +127,7 @@ def _run_policy(
             continue
         env = PathCrowdEnv(name, env_config, render_mode="rgb_array" if render else None)
         fps = int(env.metadata["render_fps"])
-        policy = make_policy(policy_name, env)
+        policy = make_policy(policy_name, env, sample=sample)
 
         counter = iter(range(1, n + 1))
 
@@ -156,6 +158,8 @@ def _run_policy(
 
         save_video(frames, render, fps=fps)
         _eprint(f"wrote {render} ({len(frames)} frames)")
+    if records_out is not None:
+        records_out.extend(records)
     return summarise_by_scenario(records)
 
 
@@ -177,11 +181,35 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     from drmpc.eval.runner import aggregate
 
     scenarios = args.scenario or ["paper"]
+    compare = _comma_list(args.compare, "--compare") or []
+    if compare and len(args.policy) != 1:
+        raise CLIError("--compare goes with a single --policy")
     if len(args.policy) == 1:
+        env_cfg = _env_config(args)
+        records: list[Any] = []
         summary = _run_policy(
-            scenarios, args.policy[0], args.episodes, args.seed, None, _env_config(args)
-        )
-        print(json.dumps(summary) if args.json else _format_summary(summary))
+            scenarios, args.policy[0], args.episodes, args.seed, None, env_cfg,
+            sample=args.sample, records_out=records,
+        )  # fmt: skip
+        if compare:
+            from drmpc.eval.runner import paired_difference
+
+            summary["paired"] = {}
+            for other in compare:
+                base: list[Any] = []
+                _run_policy(
+                    scenarios, other, args.episodes, args.seed, None, env_cfg, records_out=base
+                )
+                summary["paired"][other] = paired_difference(records, base)
+        if args.json:
+            print(json.dumps(summary))
+        else:
+            print(_format_summary(summary))
+            for other, p in summary.get("paired", {}).items():
+                print(f"paired against {other} ({p['episodes']} episodes): " + ", ".join(
+                    f"{k} {v['diff']:+.3f} +- {v['ci95'] or 0:.3f}" for k, v in p.items()
+                    if isinstance(v, dict) and v["diff"] is not None
+                ))  # fmt: skip
         return 0
     env_cfg = _env_config(args)
     per = {
@@ -470,6 +498,19 @@ def build_parser(with_train_options: bool = True) -> argparse.ArgumentParser:
     ev.add_argument("--episodes", type=int, default=100, help="episodes in all (default 100)")
     ev.add_argument("--seed", type=int, default=0, help="base seed of the evaluation")
     ev.add_argument("--json", action="store_true", help="print one JSON object")
+    ev.add_argument(
+        "--sample",
+        action="store_true",
+        help="checkpoints act as in training (sampled cell, alpha and candidates) instead of "
+        "deterministically",
+    )
+    ev.add_argument(
+        "--compare",
+        default=None,
+        metavar="POLICY,...",
+        help="also run these policies on the same episodes and report paired differences "
+        "(e.g. mpc,heuristic)",
+    )
     ev.set_defaults(func=_cmd_evaluate)
     add_config_arguments(ev, EnvConfig, "env.")
 

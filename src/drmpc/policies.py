@@ -42,8 +42,11 @@ def heuristic_policy_for(env: PathCrowdEnv) -> HeuristicPolicy:
     return HeuristicPolicy(cfg)
 
 
-def make_policy(name: str, env: PathCrowdEnv) -> Policy:
+def make_policy(name: str, env: PathCrowdEnv, sample: bool = False) -> Policy:
     """Build the policy named ``name`` (a built-in name or a checkpoint file) for ``env``.
+
+    ``sample`` makes a checkpoint act as in training (:class:`~drmpc.policy.checkpoint.
+    LearnedPolicy`); the built-in policies are deterministic and ignore it.
 
     Raises:
         ValueError: an unknown name that is not an existing file.
@@ -61,7 +64,7 @@ def make_policy(name: str, env: PathCrowdEnv) -> Policy:
     if path.is_file():
         from drmpc.policy.checkpoint import load_policy
 
-        return load_policy(name, env)
+        return load_policy(name, env, sample=sample)
     if path.suffix == ".pt" or len(path.parts) > 1:
         raise FileNotFoundError(f"no such file: {name} (policy: a checkpoint of 'drmpc train')")
     raise ValueError(

@@ -331,3 +331,52 @@ def aggregate(summaries: dict[str, dict[str, Any]]) -> dict[str, Any]:
     out["policies"] = dict(summaries)
     out["n_policies"] = n
     return out
+
+
+PAIRED_KEYS = ("return", "success", "safety_human", "disturbance", "progress_rate")
+"""Per-episode quantities :func:`paired_difference` compares."""
+
+
+def _episode_values(r: EpisodeRecord) -> dict[str, float]:
+    return {
+        "return": r.reward,
+        "success": float(r.outcome == "success"),
+        "safety_human": float(r.outcome == "safety_human"),
+        "disturbance": r.disturbance,
+        # Path advancement per step (the term the learned policies were seen to give up).
+        "progress_rate": r.reward_terms.get("path_advancement", 0.0) / max(r.steps, 1),
+    }
+
+
+def paired_difference(
+    records: Sequence[EpisodeRecord], baseline: Sequence[EpisodeRecord]
+) -> dict[str, Any]:
+    """Episode-by-episode differences ``records - baseline`` on the same evaluation episodes.
+
+    Both lists must come from the same scenarios, seeds and legs (the same ``evaluate``
+    call), so each difference compares two policies in one situation and the crowd's variance
+    cancels. Returns, for each of :data:`PAIRED_KEYS`, the mean difference, its 95% interval
+    half-width (Student's t over episodes) and the share of episodes where the policy did
+    better (``wins``: higher, or lower for ``safety_human`` and ``disturbance``).
+
+    Raises:
+        ValueError: the two lists are not the same episodes.
+    """
+    if [(r.scenario, r.seed, r.leg) for r in records] != [
+        (b.scenario, b.seed, b.leg) for b in baseline
+    ]:
+        raise ValueError("paired comparison needs the same episodes for both policies")
+    out: dict[str, Any] = {"episodes": len(records)}
+    lower_is_better = ("safety_human", "disturbance")
+    for key in PAIRED_KEYS:
+        d = np.array([_episode_values(a)[key] - _episode_values(b)[key]
+                      for a, b in zip(records, baseline, strict=True)])  # fmt: skip
+        mean, half = mean_ci95(d.tolist())
+        better = d < 0 if key in lower_is_better else d > 0
+        out[key] = {
+            "diff": mean,
+            "ci95": half,
+            "wins": float(better.mean()) if d.size else None,
+            "ties": float((d == 0).mean()) if d.size else None,
+        }
+    return out

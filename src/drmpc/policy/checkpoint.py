@@ -61,6 +61,11 @@ class LearnedPolicy:
         detector: the OOD detector for ``dr-mpc-ood``, else ``None``.
         heuristic: the heuristic safety policy used with the detector.
         name: display name (the checkpoint path).
+        sample: act as in training instead (cell drawn from p, alpha and the candidates
+            sampled, exploration noise at the checkpoint's step), for comparing the
+            deterministic mode with what was trained; episode ``i`` after construction draws
+            from a generator seeded with ``i``.
+        step: the checkpoint's data step (sets the exploration noise when sampling).
     """
 
     def __init__(
@@ -70,20 +75,28 @@ class LearnedPolicy:
         detector: KNNOODDetector | None,
         heuristic: HeuristicPolicy | None,
         name: str,
+        sample: bool = False,
+        step: int = 0,
     ):
         self.agent = agent
         self.kind = kind
         self.detector = detector
         self.heuristic = heuristic
         self.name = name
+        self.sample = sample
+        self.step = step
+        self._episodes = 0
         self.last_decision: dict[str, Any] = {}
 
     def reset(self) -> None:
-        """The actor is memoryless; nothing to forget."""
+        """The actor is memoryless; when sampling, reseed its noise for the next episode."""
+        if self.sample:
+            self.agent.act_generator.manual_seed(self._episodes)
+            self._episodes += 1
 
     def act(self, obs: Observation, env: PathCrowdEnv | None = None) -> np.ndarray:
         """The deterministic action (through the safety pipeline for ``dr-mpc-ood``)."""
-        d = self.agent.act(obs, explore=False, step=0)
+        d = self.agent.act(obs, explore=self.sample, step=self.step)
         action = d.action
         info: dict[str, Any] = {"cell": d.cell, **d.metrics}
         if self.detector is not None and self.heuristic is not None and d.embedding is not None:
@@ -276,8 +289,10 @@ def _check_ood_state(ood: Any, dim: int, source: str) -> None:
         )
 
 
-def load_policy(path: str | Path, env: PathCrowdEnv, device: str = "cpu") -> LearnedPolicy:
-    """Load a policy checkpoint for ``env``.
+def load_policy(
+    path: str | Path, env: PathCrowdEnv, device: str = "cpu", sample: bool = False
+) -> LearnedPolicy:
+    """Load a policy checkpoint for ``env`` (``sample``: see :class:`LearnedPolicy`).
 
     Raises:
         CheckpointError: corrupt file, not a policy checkpoint, or trained with an
@@ -303,4 +318,6 @@ def load_policy(path: str | Path, env: PathCrowdEnv, device: str = "cpu") -> Lea
                 c.robot, c.crowd, c.termination, env.spec_scenario.corridor_width
             )
         )
-    return LearnedPolicy(ckpt.agent, ckpt.kind, ckpt.detector, heuristic, str(path))
+    return LearnedPolicy(
+        ckpt.agent, ckpt.kind, ckpt.detector, heuristic, str(path), sample=sample, step=ckpt.step
+    )

@@ -120,6 +120,10 @@ class NetworkConfig:
         critic_hidden: hidden widths of the critic's fusion MLP, which ends in the Q-value
             (paper: the critic shares the actor's architecture up to and including the first
             fusion MLP, which outputs Q; ours: the actor's fusion widths).
+        critic_sees_mpc: the critics' state input also holds the MPC actions that the actor
+            sees (paper: off, the critic shares the actor's fusion input [e_HA, e_PT, past
+            velocities]; on: Q(s, a) can compare a with a_MPC directly instead of inferring
+            the path-tracking action from the path embedding).
         layer_norm: LayerNorm after every hidden linear layer (ref: on).
         head_init_scale: the final linear layer of each actor head starts with its weights
             scaled by this factor, so the initial policy sits at the centre of the cells, with
@@ -140,6 +144,7 @@ class NetworkConfig:
     fused_dim: int = 64
     head_hidden: tuple[int, ...] = (32, 32, 32, 32)
     critic_hidden: tuple[int, ...] = (128, 64, 64)
+    critic_sees_mpc: bool = False
     layer_norm: bool = True
     head_init_scale: float = 0.1
 

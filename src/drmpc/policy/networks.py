@@ -1045,7 +1045,10 @@ class DRMPCCritic(nn.Module):
         obs = obs or ObservationConfig()
         net = net or NetworkConfig()
         self.num_critics = num_critics
-        self.state_dim = net.fusion_input_dim(obs)
+        self.sees_mpc = net.critic_sees_mpc
+        self.state_dim = net.fusion_input_dim(obs) + (
+            net.input_dims(obs).mpc_actions if self.sees_mpc else 0
+        )
         self.encoder = Encoder(num_critics, obs, net)
         self.q_mlp = EnsembleMLP(
             num_critics, self.state_dim + ACTION_DIM, net.critic_hidden, 1, net.layer_norm
@@ -1055,6 +1058,8 @@ class DRMPCCritic(nn.Module):
         """State contribution to the first fusion layer, ``(E, B, critic_hidden[0])``."""
         inp = as_inputs(obs)
         x = Encoder.fusion_input(self.encoder(inp), inp)
+        if self.sees_mpc:
+            x = torch.cat([x, broadcast(inp.mpc_actions, x.shape[0])], dim=-1)
         first = self.q_mlp.linears[0]
         assert isinstance(first, EnsembleLinear) and first.bias is not None
         return torch.baddbmm(first.bias, x, first.weight[:, : self.state_dim])

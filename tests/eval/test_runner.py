@@ -128,3 +128,55 @@ def test_env_options_reach_the_simulator():
         capture_output=True, text=True, check=True,
     )  # fmt: skip
     assert json.loads(out.stdout)["timeout"] == 1.0
+
+
+def _rec(seed, reward, outcome="success", dist=1.0, steps=10, leg=0):
+    return EpisodeRecord(
+        "s", leg, seed, outcome, steps, 2.5, 2.5, None, 0.1, dist, reward, 0.5, False,
+        reward_terms={"path_advancement": 0.5 * steps},
+    )  # fmt: skip
+
+
+def test_paired_difference_by_hand():
+    from drmpc.eval.runner import paired_difference
+
+    a = [_rec(0, 3.0), _rec(1, 1.0, "safety_human", dist=0.0), _rec(2, 2.0)]
+    b = [_rec(0, 1.0), _rec(1, 2.0, dist=2.0), _rec(2, 2.0)]
+    p = paired_difference(a, b)
+    assert p["episodes"] == 3
+    # differences 2, -1, 0: mean 1/3, sd sqrt(7/3), t(0.975, 2) = 4.303
+    assert p["return"]["diff"] == pytest.approx(1 / 3)
+    assert p["return"]["ci95"] == pytest.approx(4.302653 * np.sqrt(7 / 3) / np.sqrt(3), rel=1e-5)
+    assert p["return"]["wins"] == pytest.approx(1 / 3) and p["return"]["ties"] == pytest.approx(1 / 3)
+    assert p["safety_human"]["diff"] == pytest.approx(1 / 3)
+    assert p["disturbance"]["wins"] == pytest.approx(1 / 3)  # lower is better
+    with pytest.raises(ValueError, match="same episodes"):
+        paired_difference(a, b[::-1])
+
+
+def test_an_episode_is_the_same_alone_or_after_others():
+    from drmpc.eval.runner import run_episode, run_episodes
+    from drmpc.policies import make_policy
+    from drmpc.sim.env import PathCrowdEnv
+
+    env = PathCrowdEnv("paper")
+    seq = run_episodes(env, make_policy("heuristic", env), 3, seed=4)
+    env2 = PathCrowdEnv("paper")
+    alone = run_episode(env2, make_policy("heuristic", env2), seq[2].seed, leg=seq[2].leg)
+    assert alone == seq[2]
+
+
+def test_list_options_from_the_command_line():
+    import argparse
+
+    from drmpc.config_io import add_config_arguments, apply_overrides, overrides_from_args
+    from drmpc.rl.agents import AgentConfig
+
+    parser = argparse.ArgumentParser()
+    add_config_arguments(parser, AgentConfig, "agent.")
+    args = parser.parse_args(["--agent.drmpc.cells.v_edges", "0, 0.5,1"])
+    over = {k.removeprefix("agent."): v for k, v in overrides_from_args(args).items()}
+    cfg = apply_overrides(AgentConfig(), over)
+    assert cfg.drmpc.cells.v_edges == (0.0, 0.5, 1.0)
+    with pytest.raises(SystemExit):
+        parser.parse_args(["--agent.drmpc.cells.v_edges", "0,,1"])

@@ -436,3 +436,25 @@ def test_obs_to_tensors_dtypes_and_single_state():
     assert t["human_lengths"].dtype == torch.int64
     step = DRMPCActor().act(t, exploration_std=0.15)
     assert step.action.shape == (1, 2) and step.cell.shape == (1,)
+
+
+def test_critic_that_sees_mpc_depends_on_the_mpc_actions():
+    import numpy as np
+    import torch
+
+    from drmpc.policy.config import NetworkConfig
+    from drmpc.policy.networks import DRMPCCritic, obs_to_tensors
+    from drmpc.rl.buffer import synthetic_observations
+    from drmpc.sim.config import ObservationConfig
+
+    torch.manual_seed(0)
+    obs = obs_to_tensors(
+        synthetic_observations(ObservationConfig(), 4, np.random.default_rng(0)), "cpu"
+    )
+    other = dict(obs, mpc_actions=torch.zeros_like(obs["mpc_actions"]))
+    a = torch.full((4, 2), 0.3)
+    plain = DRMPCCritic()
+    assert torch.equal(plain(obs, a), plain(other, a))  # the paper's critic ignores a_MPC
+    sees = DRMPCCritic(net=NetworkConfig(critic_sees_mpc=True))
+    assert sees.state_dim == plain.state_dim + 8
+    assert not torch.allclose(sees(obs, a), sees(other, a))

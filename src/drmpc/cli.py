@@ -334,7 +334,16 @@ def _cmd_plot(args: argparse.Namespace) -> int:
 
     if args.smooth < 0:
         raise CLIError(f"--smooth must be at least 0, got {args.smooth}")
-    out = plot_training_curves(args.runs, args.out, args.smooth)
+    levels = None
+    refs = [] if args.reference == "none" else _comma_list(args.reference, "--reference")
+    if args.reference_steps < 1:
+        raise CLIError(f"--reference-steps must be at least 1, got {args.reference_steps}")
+    if refs:
+        from drmpc.eval.reference import reference_levels
+
+        _eprint(f"running {', '.join(refs)} in the runs' training task for the reference lines")
+        levels = reference_levels(args.runs, refs, steps=args.reference_steps)
+    out = plot_training_curves(args.runs, args.out, args.smooth, levels)
     _eprint(f"wrote {out}")
     return 0
 
@@ -630,6 +639,20 @@ def build_parser(with_train_options: bool = True) -> argparse.ArgumentParser:
         metavar="STEPS",
         help="pool the reward and outcome rates over the last STEPS data steps at each point "
         "(default 2500: five 500-step windows; 0: each window alone)",
+    )
+    pl.add_argument(
+        "--reference",
+        default="mpc,heuristic",
+        metavar="POLICY,...",
+        help="fixed policies run in the same training task, drawn as reward levels "
+        "(default mpc,heuristic; 'none' for none)",
+    )
+    pl.add_argument(
+        "--reference-steps",
+        type=int,
+        default=10_000,
+        metavar="STEPS",
+        help="data steps of each reference run (default 10000)",
     )
     pl.set_defaults(func=_cmd_plot)
     from drmpc.actor_learner_cli import add_subcommands

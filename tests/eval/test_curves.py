@@ -131,9 +131,9 @@ def test_plot_command_writes_the_figure_and_rejects_a_negative_span(tmp_path, ca
 
     run = write_run(tmp_path / "a", [(-10.0, 1, 0), (-20.0, 0, 2)])
     out = tmp_path / "fig.png"
-    assert main(["plot", str(run), "--out", str(out), "--smooth", "0"]) == 0
+    assert main(["plot", str(run), "--out", str(out), "--smooth", "0", "--reference", "none"]) == 0
     assert out.stat().st_size > 10_000
-    assert main(["plot", str(run), "--out", str(out), "--smooth", "-5"]) == 2
+    assert main(["plot", str(run), "--out", str(out), "--smooth", "-5", "--reference", "none"]) == 2
     err = capsys.readouterr().err.strip().splitlines()[-1]
     assert "--smooth must be at least 0, got -5" in err
 
@@ -180,3 +180,24 @@ def test_cvmm_check_pools_the_first_and_last_windows_into_the_papers_shares(tmp_
     assert checks["dr-mpc-ood"]["mean"]["trigger_raise_first"] == pytest.approx(0.125)
     md = format_cvmm([row], checks)
     assert "| DR-MPC w/ OOD | 12% ± 159% | 5% ± 64% | 100% | 0% | 2 |" in md
+
+
+def test_reference_curve_matches_the_trainer_records_and_levels(tmp_path):
+    from drmpc.eval.reference import reference_curve, reference_levels
+    from drmpc.rl.trainer import ExperimentConfig, TrainConfig
+
+    recs = reference_curve("mpc", 60, seed=3, window=20, log_every=20)
+    assert [r["step"] for r in recs] == [20, 40, 60]
+    last = recs[-1]
+    terms = [k for k in last if k.startswith("reward/")]
+    assert last["rollout/reward_sum"] == pytest.approx(sum(last[k] for k in terms))
+    assert last["rollout/departs_from_mpc"] == 0.0  # mpc executes a_MPC
+    # Same seed, same task: the same curve; a run folder's config gives the same level.
+    assert reference_curve("mpc", 60, seed=3, window=20, log_every=20) == recs
+    cfg = ExperimentConfig(train=TrainConfig(seed=3, window=20))
+    (tmp_path / "run").mkdir()
+    from drmpc.config_io import to_dict
+
+    (tmp_path / "run/config.json").write_text(json.dumps(to_dict(cfg)))
+    levels = reference_levels([tmp_path / "run"], ["mpc"], steps=60)
+    assert levels["mpc"] == pytest.approx(np.mean([r["rollout/reward_sum"] for r in recs]))

@@ -147,7 +147,9 @@ def test_paired_difference_by_hand():
     # differences 2, -1, 0: mean 1/3, sd sqrt(7/3), t(0.975, 2) = 4.303
     assert p["return"]["diff"] == pytest.approx(1 / 3)
     assert p["return"]["ci95"] == pytest.approx(4.302653 * np.sqrt(7 / 3) / np.sqrt(3), rel=1e-5)
-    assert p["return"]["wins"] == pytest.approx(1 / 3) and p["return"]["ties"] == pytest.approx(1 / 3)
+    assert p["return"]["wins"] == pytest.approx(1 / 3) and p["return"]["ties"] == pytest.approx(
+        1 / 3
+    )
     assert p["safety_human"]["diff"] == pytest.approx(1 / 3)
     assert p["disturbance"]["wins"] == pytest.approx(1 / 3)  # lower is better
     with pytest.raises(ValueError, match="same episodes"):

@@ -15,7 +15,7 @@ from __future__ import annotations
 import json
 import warnings
 from collections import defaultdict
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -106,7 +106,10 @@ def load_run(run_dir: str | Path, smooth_steps: int = 0) -> tuple[str, dict[str,
 
 
 def plot_training_curves(
-    run_dirs: Sequence[str | Path], out: str | Path, smooth_steps: int = SMOOTH_STEPS
+    run_dirs: Sequence[str | Path],
+    out: str | Path,
+    smooth_steps: int = SMOOTH_STEPS,
+    reference_levels: Mapping[str, float] | None = None,
 ) -> Path:
     """Write the training-curve figure of ``run_dirs`` to ``out`` (PNG).
 
@@ -116,6 +119,9 @@ def plot_training_curves(
         out: the PNG to write.
         smooth_steps: span the reward and rate panels pool (see :func:`load_run`); ``0``
             or one window: each window alone.
+        reference_levels: mean reward per window of fixed policies in the same task (see
+            :func:`drmpc.eval.reference.reference_levels`), drawn as dashed lines in the
+            reward panel.
     """
     import matplotlib
 
@@ -136,9 +142,15 @@ def plot_training_curves(
         ("ood/in_distribution_fraction", "in-distribution fraction"),
         ("policy/alpha_mean", "mean alpha"),
         ("policy/tanh_beta", "tanh(beta)"),
+        ("rollout/departs_from_mpc", "share of steps departing from a_MPC"),
+        ("critic/q", "critic Q(s, a) on visited states"),
+        ("critic/return_soft", "realised soft return on those states"),
+        ("critic/overestimation", "critic over-estimation (Q - realised)"),
     ]
     colours = {model: f"C{i}" for i, model in enumerate(sorted(by_model))}
-    fig, axes = plt.subplots(2, 4, figsize=(16, 7), constrained_layout=True)
+    fig, axes = plt.subplots(3, 4, figsize=(16, 10.5), constrained_layout=True)
+    for j, (name, level) in enumerate(sorted((reference_levels or {}).items())):
+        axes.flat[0].axhline(level, color=f"C{len(colours) + j}", ls="--", lw=1.2, label=name)
     for ax, (key, title) in zip(axes.flat, panels, strict=False):
         for model, runs in sorted(by_model.items()):
             runs_k = [r for r in runs if key in r]

@@ -8,12 +8,14 @@ seed (hence the same crowd at the start), the same rolling windows and reward te
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import json
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from drmpc.config_io import to_dict
 from drmpc.policies import make_policy
 from drmpc.rl.io import atomic_write_json
 from drmpc.rl.trainer import DEPART_TOLERANCE, Rolling
@@ -87,3 +89,39 @@ def write_reference_curve(
 ) -> None:
     """Save a curve as JSON (``{"policy", "records", **meta}``), atomically."""
     atomic_write_json(Path(path), {"policy": policy, **meta, "records": records})
+
+
+def reference_levels(
+    run_dirs: Sequence[str | Path],
+    policies: Sequence[str] = REFERENCE_POLICIES,
+    steps: int = 10_000,
+) -> dict[str, float]:
+    """Mean reward per window of each policy in the training task of ``run_dirs``.
+
+    Each run's own configuration (environment, scenario, seed, window) is replayed with the
+    fixed policy for ``steps`` data steps; the level is the mean over complete windows and
+    over the runs (the levels the curve figure draws beside the learned runs).
+    """
+    from drmpc.config_io import from_dict
+    from drmpc.rl.trainer import ExperimentConfig
+
+    configs = []
+    for d in run_dirs:
+        path = Path(d) / "config.json"
+        if not path.is_file():
+            raise FileNotFoundError(f"{path} does not exist")
+        configs.append(from_dict(ExperimentConfig, json.loads(path.read_text())))
+    seen: dict[tuple[str, int, str], float] = {}
+    out: dict[str, float] = {}
+    for pol in policies:
+        levels = []
+        for cfg in configs:
+            t = cfg.train
+            key = (pol, t.seed, json.dumps(to_dict(cfg.env), sort_keys=True) + t.scenario)
+            if key not in seen:
+                recs = reference_curve(pol, steps, t.seed, t.scenario, cfg.env, t.window, t.window)
+                seen[key] = float(np.mean([r["rollout/reward_sum"] for r in recs
+                                           if int(r["step"]) % t.window == 0]))  # fmt: skip
+            levels.append(seen[key])
+        out[pol] = float(np.mean(levels))
+    return out

@@ -6,12 +6,12 @@ import pytest
 from drmpc.runtime import Controller
 from drmpc.runtime.tracking import PeopleTracker, Track, TrackerConfig
 
-DT = 0.1  # the default frame period
+DT = 0.1  # the frame period of most tests (a 10 Hz LiDAR)
 
 
-def walk(start, velocity, k):
+def walk(start, velocity, k, dt=DT):
     """Position at frame k of a person walking at constant velocity (m/s)."""
-    return np.asarray(start, dtype=float) + np.asarray(velocity, dtype=float) * DT * k
+    return np.asarray(start, dtype=float) + np.asarray(velocity, dtype=float) * dt * k
 
 
 def nearest(truth, track):
@@ -90,7 +90,7 @@ def test_single_false_detection_is_never_confirmed():
 
 def test_false_detection_is_reported_when_one_hit_confirms():
     # The same false positive with min_hits = 1: what min_hits is there to prevent.
-    tracker = PeopleTracker(TrackerConfig(min_hits=1))
+    tracker = PeopleTracker(TrackerConfig(min_hits=1, frame_period=DT))
     assert len(tracker.update(0.0, [[5.0, 5.0]])) == 1
 
 
@@ -163,7 +163,7 @@ def test_track_fields_and_history():
 
 
 def test_reset_never_reuses_ids():
-    tracker = PeopleTracker(TrackerConfig(min_hits=1))
+    tracker = PeopleTracker(TrackerConfig(min_hits=1, frame_period=DT))
     (a,) = tracker.update(5.0, [[0.0, 0.0]])
     tracker.reset()
     assert tracker.time is None and tracker.tracks == []
@@ -229,3 +229,24 @@ def test_tracks_feed_the_controller():
     cmd = ctrl.tick(1.0, (0.0, 0.0, 0.0), (0.0, 0.0), tracker.as_controller_people())
     assert sorted(ctrl.tracked_people) == [t.id for t in tracker.tracks] == [1, 2]
     assert cmd.people_in_state == 2
+
+
+@pytest.mark.parametrize("hz", [4.0, 10.0])
+def test_frame_period_comes_from_the_timestamps(hz):
+    # The controller's 4 Hz: with the old fixed 0.1 s period every call looked like a dropped
+    # frame plus a hit, and no track was ever confirmed.
+    dt = 1.0 / hz
+    tracker = PeopleTracker()
+    assert tracker.frame_period is None
+    confirmed_at = None
+    for k in range(8):
+        tracks = tracker.update(k * dt, [walk((0, 0), (1.0, 0.0), k, dt)])
+        if tracks and confirmed_at is None:
+            confirmed_at = k
+    assert tracker.frame_period == pytest.approx(dt)
+    assert confirmed_at == TrackerConfig().min_hits - 1
+    (track,) = tracker.tracks
+    assert track.velocity[0] == pytest.approx(1.0, abs=0.15) and track.missed == 0
+    assert PeopleTracker(TrackerConfig(frame_period=0.1)).frame_period == 0.1
+    with pytest.raises(ValueError, match="frame_period"):
+        TrackerConfig(frame_period=0.0)

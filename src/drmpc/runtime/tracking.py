@@ -59,9 +59,10 @@ class TrackerConfig:
     """Association, track life and filter noise of a :class:`PeopleTracker`.
 
     Attributes:
-        frame_period: seconds between detection frames (0.1: a 10 Hz LiDAR, the rate the
-            controller's ``people_timeout`` assumes). Track life is counted in frames of
-            this length.
+        frame_period: seconds between detection frames; ``None`` (the default) takes the
+            interval between the first two frames, so a tracker updated at 10 Hz (a LiDAR)
+            or at the controller's 4 Hz counts frames correctly without being told. Track
+            life is counted in frames of this length.
         gating_distance: metres; a detection farther than this from a track's predicted
             position is never matched to it (1.0: a walking person moves about 0.15 m per
             frame at 10 Hz, so this covers several frames of prediction error after an
@@ -91,7 +92,7 @@ class TrackerConfig:
             the state's H = 7 past positions).
     """
 
-    frame_period: float = 0.1
+    frame_period: float | None = None
     gating_distance: float = 1.0
     max_missed_frames: int = 10
     min_hits: int = 3
@@ -101,8 +102,13 @@ class TrackerConfig:
     history_length: int = 50
 
     def __post_init__(self) -> None:
+        if self.frame_period is not None:
+            value = self.frame_period
+            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+                raise ValueError(
+                    f"TrackerConfig.frame_period must be a positive number or None, got {value!r}"
+                )
         for name in (
-            "frame_period",
             "gating_distance",
             "measurement_std",
             "acceleration_std",
@@ -170,20 +176,29 @@ class PeopleTracker:
     def __init__(self, config: TrackerConfig | None = None) -> None:
         self.config = config if config is not None else TrackerConfig()
         self._id_offset = 0
-        self._tracker = self._new_tracker()
+        self._period: float | None = self.config.frame_period
+        self._tracker: Tracker | None = None if self._period is None else self._new_tracker()
+        self._pending: tuple[float, FloatArray | None] | None = None
         self._histories: dict[int, deque[tuple[float, float, float]]] = {}
         self._t: float | None = None
         self._tracks: list[Track] = []
 
+    @property
+    def frame_period(self) -> float | None:
+        """Seconds per frame: the configured one, else the first interval (``None`` before)."""
+        return self._period
+
     def _new_tracker(self) -> Tracker:
         c = self.config
+        period = self._period
+        assert period is not None
         filters = OptimizedKalmanFilterFactory(
             R=c.measurement_std**2,
-            Q=(c.acceleration_std * c.frame_period**2) ** 2,
+            Q=(c.acceleration_std * period**2) ** 2,
             # A new track's position is its first detection, as uncertain as any detection.
             pos_variance=c.measurement_std**2,
             pos_vel_covariance=0.0,
-            vel_variance=(c.initial_speed_std * c.frame_period) ** 2,
+            vel_variance=(c.initial_speed_std * period) ** 2,
         )
         return Tracker(
             distance_function="euclidean",
@@ -208,8 +223,11 @@ class PeopleTracker:
 
     def reset(self) -> None:
         """Drop every track and candidate and start a new timeline; ids are not reused."""
-        self._id_offset += self._tracker.total_object_count
-        self._tracker = self._new_tracker()
+        if self._tracker is not None:
+            self._id_offset += self._tracker.total_object_count
+        self._period = self.config.frame_period
+        self._tracker = None if self._period is None else self._new_tracker()
+        self._pending = None
         self._histories = {}
         self._t = None
         self._tracks = []
@@ -238,7 +256,18 @@ class PeopleTracker:
                 f"t = {t!r} is not after the previous frame's t = {self._t!r}: frame times "
                 "must increase (call reset() to start a new timeline)"
             )
-        period = self.config.frame_period
+        if self._tracker is None:
+            # Frame period from the timestamps: the first frame waits for the second.
+            if self._pending is None:
+                self._pending, self._t = (t, points), t
+                return []
+            first_t, first_points = self._pending
+            self._period = t - first_t
+            self._tracker = self._new_tracker()
+            self._pending = None
+            self._step(first_t, first_points)
+        period = self._period
+        assert period is not None
         if self._t is not None:
             frames = max(1, round((t - self._t) / period))
             # After max_missed_frames + 1 empty frames every track and candidate is gone,
@@ -264,6 +293,7 @@ class PeopleTracker:
 
     def _step(self, t: float, points: FloatArray | None) -> list[TrackedObject]:
         """One Norfair frame, then one history entry for every live track and candidate."""
+        assert self._tracker is not None
         dets = None if points is None else [Detection(p[np.newaxis, :]) for p in points]
         active = self._tracker.update(detections=dets)
         histories: dict[int, deque[tuple[float, float, float]]] = {}
@@ -284,7 +314,8 @@ class PeopleTracker:
     def _track(self, obj: TrackedObject) -> Track:
         assert obj.id is not None and obj.initializing_id is not None  # confirmed
         x, y = obj.estimate[0]
-        vx, vy = obj.estimate_velocity[0] / self.config.frame_period
+        assert self._period is not None
+        vx, vy = obj.estimate_velocity[0] / self._period
         history = np.array(self._histories[obj.initializing_id], dtype=np.float64)
         history.flags.writeable = False
         last_hit = obj.last_detection.age

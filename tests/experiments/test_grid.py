@@ -166,15 +166,19 @@ def test_tiny_table1_grid_end_to_end(table1):
 
 def test_rerun_skips_completed_runs(table1):
     root, _ = table1
-    before = {
-        p: p.stat().st_mtime_ns for p in root.rglob("*") if p.name in ("final.pt", "eval.json")
-    }
-    assert len(before) == 10
+    from drmpc.experiments.tables import write_tables
+
+    write_tables(root, "table1")
+    kept = ("final.pt", "eval.json", "grid.json", "table1.md", "table1.csv", "table1.json")
+    before = {p: p.stat().st_mtime_ns for p in root.rglob("*") if p.name in kept}
+    assert len(before) == 10 + 4
     again = run_grid(
         table1_grid(1, STEPS), root, workers=0, name="table1", eval_episodes=2,
         baselines=("orca", "heuristic"), base_overrides=FAST, verbose=False,
     )  # fmt: skip
     assert {r.status for r in (*again.runs, *again.baselines)} == {"skipped"}
+    write_tables(root, "table1")
+    # Nothing changed: not even the grid record or the tables are rewritten.
     assert {p: p.stat().st_mtime_ns for p in before} == before
 
 

@@ -305,6 +305,10 @@ def _say(job: _Job, msg: str) -> None:
         print(f"[{job.run_id}] {msg}", file=sys.stderr, flush=True)
 
 
+def _count(n: int, noun: str) -> str:
+    return f"{n} {noun}" + ("" if n == 1 else "s")
+
+
 def _init_worker(threads: int) -> None:
     # Set before torch or faiss is imported in this fresh process, so that their OpenMP pools
     # (faiss refits the OOD index with every core otherwise) share the cores between workers.
@@ -874,7 +878,8 @@ def run_grid(
         todo = {j.action for j in free}
         n_busy = sum(r.status == "busy" for r in done.values()) + len(jobs) - len(free)
         say(
-            f"{name}: {len(specs)} runs, {len(baselines)} baselines in {root}; "
+            f"{name}: {_count(len(specs), 'run')}, {_count(len(baselines), 'baseline')} "
+            f"in {root}; "
             f"{sum(r.status not in ('busy', 'failed') for r in done.values())} complete"
             + (f" ({len(kept)} reused)" if kept else "")
             + f", {len(free)} to do"
@@ -1374,16 +1379,17 @@ def _write_grid_json(
                 runs.sort(key=lambda r: (r.get("seed", 0), order[r["name"]]))
             b_order = {n: i for i, n in enumerate(TABLE1_BASELINES)}
             bases.sort(key=lambda b: b_order.get(str(b.get("name")), len(b_order)))
+        new = {
+            "name": name,
+            "runs": runs,
+            "baselines": bases,
+            "seeds": sorted({int(r["seed"]) for r in runs if "seed" in r}),
+            "evaluation": dict(eval_meta),
+            "base_overrides": dict(base_overrides or {}),
+            "backend": backend,
+        }
+        if {k: v for k, v in old.items() if k != "updated"} == json.loads(json.dumps(new)):
+            return  # nothing changed: leave the file (and its time stamp) as it is
         atomic_write_json(
-            root / GRID_FILE,
-            {
-                "name": name,
-                "runs": runs,
-                "baselines": bases,
-                "seeds": sorted({int(r["seed"]) for r in runs if "seed" in r}),
-                "evaluation": dict(eval_meta),
-                "base_overrides": dict(base_overrides or {}),
-                "backend": backend,
-                "updated": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-            },
+            root / GRID_FILE, {**new, "updated": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
         )

@@ -46,8 +46,19 @@ def _atomic_write(path: Path, write: Any) -> None:
 
 
 def atomic_write_text(path: str | Path, text: str) -> None:
-    """Write ``text`` to ``path`` atomically."""
-    _atomic_write(Path(path), lambda f: f.write(text.encode()))
+    """Write ``text`` to ``path`` atomically; a file that already holds it is left untouched.
+
+    Leaving an identical file alone keeps committed outputs (tables, ``grid.json``) unchanged
+    when a command is re-run and nothing changed.
+    """
+    path = Path(path)
+    data = text.encode()
+    try:
+        if path.is_file() and path.stat().st_size == len(data) and path.read_bytes() == data:
+            return
+    except OSError:
+        pass  # unreadable: write it
+    _atomic_write(path, lambda f: f.write(data))
 
 
 def atomic_write_json(path: str | Path, obj: Any) -> None:

@@ -636,7 +636,8 @@ class RobotLink:
                 raise RuntimeError(
                     f"no weights from the learner at {self.learner} within "
                     f"{c.weights_timeout_s:g} s (waiting for {what}): is 'drmpc learner' "
-                    f"running there?{reason}"
+                    f"running and reachable at {self.learner}? A busy learner may need a "
+                    f"longer --timeout (now {c.weights_timeout_s:g} s){reason}"
                 )
             if now >= next_sync:
                 self.sender.sync()

@@ -98,20 +98,22 @@ def _cmd_actor(args: argparse.Namespace) -> int:
     return 0
 
 
-def add_subcommands(sub: Any, with_config_options: bool = True) -> None:
+def add_subcommands(sub: Any, with_config_options: bool = True, show_all: bool = False) -> None:
     """Add ``learner`` and ``actor`` to ``drmpc``'s subparsers.
 
     Args:
         sub: the object ``ArgumentParser.add_subparsers`` returned.
         with_config_options: give ``learner`` an option for every experiment-config field
             (imports torch; ``drmpc`` passes ``True`` only when running ``learner``).
+        show_all: list those options in ``--help`` (``drmpc learner --help-all``).
     """
     ln = sub.add_parser(
         "learner",
         help="learn from transitions streamed by a robot (drmpc actor) and publish weights",
         description="The learner of actor-learner training (paper Section VII): bind, "
         "receive transitions, run two updates per transition, publish weights and write "
-        "metrics and checkpoints to --out. Every config field is an option.",
+        "metrics and checkpoints to --out. Every config field is also an option: "
+        "--help-all lists them.",
     )
     ln.add_argument("--model", choices=("dr-mpc", "dr-mpc-ood"), default="dr-mpc")
     ln.add_argument(
@@ -148,7 +150,8 @@ def add_subcommands(sub: Any, with_config_options: bool = True) -> None:
         from drmpc.config_io import add_config_arguments
         from drmpc.rl.trainer import ExperimentConfig
 
-        add_config_arguments(ln, ExperimentConfig)
+        duplicates = ("train.model", "train.steps", "train.seed")  # --model, --steps, --seed
+        add_config_arguments(ln, ExperimentConfig, hidden=not show_all, skip=duplicates)
     ln.set_defaults(func=_cmd_learner)
 
     ac = sub.add_parser(

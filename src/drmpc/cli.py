@@ -462,19 +462,32 @@ def _print_grid_status(
     return 0
 
 
-def build_parser(with_train_options: bool = True) -> argparse.ArgumentParser:
+CONFIG_HELP = (
+    "Every config field is also an option (--env.reward.goal -5, --agent.dsac.actor_lr 3e-4, "
+    "...): --help-all lists them with their sources."
+)
+
+
+def build_parser(
+    with_train_options: bool = True, show_all: bool = False
+) -> argparse.ArgumentParser:
     """The argument parser of ``drmpc``.
 
     Args:
         with_train_options: add an option for every config field to ``train`` (imports
             torch, so the other subcommands skip it to start fast).
+        show_all: list the config-field options in ``--help`` (what ``--help-all`` asks).
     """
     parser = argparse.ArgumentParser(
         prog="drmpc", description="DR-MPC social navigation: simulate, train, evaluate."
     )
     sub = parser.add_subparsers(dest="command", required=True)
 
-    sim = sub.add_parser("simulate", help="run a policy in a scenario and report outcomes")
+    sim = sub.add_parser(
+        "simulate",
+        help="run a policy in a scenario and report outcomes",
+        description="Run a policy in a scenario and report outcomes. " + CONFIG_HELP,
+    )
     sim.add_argument("--scenario", default="paper", help="built-in name or YAML file")
     sim.add_argument("--policy", default="mpc", help="mpc, orca, heuristic or a checkpoint")
     sim.add_argument("--episodes", type=int, default=4, help="episodes to run (default 4)")
@@ -491,9 +504,13 @@ def build_parser(with_train_options: bool = True) -> argparse.ArgumentParser:
     from drmpc.config_io import add_config_arguments
     from drmpc.sim.env import EnvConfig
 
-    add_config_arguments(sim, EnvConfig, "env.")
+    add_config_arguments(sim, EnvConfig, "env.", hidden=not show_all)
 
-    ev = sub.add_parser("evaluate", help="fixed seeded evaluation of a policy")
+    ev = sub.add_parser(
+        "evaluate",
+        help="fixed seeded evaluation of a policy",
+        description="Fixed seeded evaluation of policies. " + CONFIG_HELP,
+    )
     ev.add_argument(
         "--policy",
         required=True,
@@ -521,13 +538,12 @@ def build_parser(with_train_options: bool = True) -> argparse.ArgumentParser:
         "(e.g. mpc,heuristic)",
     )
     ev.set_defaults(func=_cmd_evaluate)
-    add_config_arguments(ev, EnvConfig, "env.")
+    add_config_arguments(ev, EnvConfig, "env.", hidden=not show_all)
 
     tr = sub.add_parser(
         "train",
         help="train a model (DSAC) and write checkpoints, metrics and config to --out",
-        description="Train DR-MPC or a baseline. Every config field is an option "
-        "(--env.reward.goal -5, --agent.dsac.lr 3e-4, ...); see --help.",
+        description="Train DR-MPC or a baseline. " + CONFIG_HELP,
     )
     models = ("dr-mpc", "dr-mpc-ood", "drl", "residual-drl")
     tr.add_argument("--model", choices=models, default="dr-mpc", help="model to train")
@@ -558,7 +574,8 @@ def build_parser(with_train_options: bool = True) -> argparse.ArgumentParser:
         from drmpc.config_io import add_config_arguments
         from drmpc.rl.trainer import ExperimentConfig
 
-        add_config_arguments(tr, ExperimentConfig)
+        duplicates = ("train.model", "train.steps", "train.seed")  # --model, --steps, --seed
+        add_config_arguments(tr, ExperimentConfig, hidden=not show_all, skip=duplicates)
     tr.set_defaults(func=_cmd_train)
 
     ex = sub.add_parser(
@@ -657,14 +674,18 @@ def build_parser(with_train_options: bool = True) -> argparse.ArgumentParser:
     pl.set_defaults(func=_cmd_plot)
     from drmpc.actor_learner_cli import add_subcommands
 
-    add_subcommands(sub, with_config_options=with_train_options)
+    add_subcommands(sub, with_config_options=with_train_options, show_all=show_all)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``drmpc`` console script."""
     argv = list(sys.argv[1:] if argv is None else argv)
-    parser = build_parser(with_train_options=bool(argv) and argv[0] in ("train", "learner"))
+    show_all = "--help-all" in argv
+    argv = ["--help" if a == "--help-all" else a for a in argv]
+    parser = build_parser(
+        with_train_options=bool(argv) and argv[0] in ("train", "learner"), show_all=show_all
+    )
     args = parser.parse_args(argv)
     try:
         return int(args.func(args))

@@ -15,6 +15,7 @@ import math
 import re
 import types
 import typing
+from collections.abc import Collection
 from functools import cache
 from typing import Any, TypeVar, Union, get_args, get_origin, get_type_hints
 
@@ -161,16 +162,34 @@ def _list_parser(item: type) -> Any:
     return parse
 
 
-def add_config_arguments(parser: argparse.ArgumentParser, cls: type, prefix: str = "") -> None:
-    """Add ``--<prefix><field>`` options for every scalar field of a dataclass tree."""
+def add_config_arguments(
+    parser: argparse.ArgumentParser,
+    cls: type,
+    prefix: str = "",
+    hidden: bool = False,
+    skip: Collection[str] = (),
+) -> None:
+    """Add ``--<prefix><field>`` options for every scalar field of a dataclass tree.
+
+    Args:
+        parser: where the options go.
+        cls: the config dataclass.
+        prefix: dotted prefix of the options (``"env."``).
+        hidden: accept the options but leave them out of ``--help`` (``--help-all`` shows
+            them).
+        skip: dotted names (with the prefix) that get no option, because the command has its
+            own (``train.steps`` under ``--steps``).
+    """
     hints = get_type_hints(cls)
     docs = field_docs(cls)
     for f in dataclasses.fields(cls):
         tp = hints[f.name]
         base, _ = _strip_optional(tp)
         name = f"{prefix}{f.name}"
+        if name in skip:
+            continue
         if dataclasses.is_dataclass(base):
-            add_config_arguments(parser, typing.cast(type, base), f"{name}.")
+            add_config_arguments(parser, typing.cast(type, base), f"{name}.", hidden, skip)
             continue
         default = f.default if f.default is not dataclasses.MISSING else None
         if get_origin(base) is tuple:
@@ -188,7 +207,9 @@ def add_config_arguments(parser: argparse.ArgumentParser, cls: type, prefix: str
             default=argparse.SUPPRESS,
             metavar=metavar,
             # argparse %-formats help strings: escape the docstrings' own percent signs.
-            help=f"{docs.get(f.name, '')} [default: {default}]".strip().replace("%", "%%"),
+            help=argparse.SUPPRESS
+            if hidden
+            else f"{docs.get(f.name, '')} [default: {default}]".strip().replace("%", "%%"),
         )
 
 

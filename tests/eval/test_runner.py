@@ -182,3 +182,18 @@ def test_list_options_from_the_command_line():
     assert cfg.drmpc.cells.v_edges == (0.0, 0.5, 1.0)
     with pytest.raises(SystemExit):
         parser.parse_args(["--agent.drmpc.cells.v_edges", "0,,1"])
+
+
+@pytest.mark.parametrize("cmd", ["train", "simulate", "evaluate", "learner"])
+def test_help_fits_a_screen_and_help_all_lists_the_config_without_duplicates(cmd):
+    def run(flag):
+        out = subprocess.run(
+            [sys.executable, "-m", "drmpc.cli", cmd, flag], capture_output=True, text=True
+        )
+        assert out.returncode == 0, out.stderr
+        return out.stdout
+
+    short, full = run("--help"), run("--help-all")
+    assert len(short.splitlines()) <= 40 and "--help-all" in short
+    assert "--env.reward.goal" in full and "--env.reward.goal" not in short
+    assert "--train.steps" not in full and "--train.model" not in full

@@ -195,5 +195,6 @@ def test_help_fits_a_screen_and_help_all_lists_the_config_without_duplicates(cmd
 
     short, full = run("--help"), run("--help-all")
     assert len(short.splitlines()) <= 40 and "--help-all" in short
-    assert "--env.reward.goal" in full and "--env.reward.goal" not in short
+    probe = "--env.reward.disturbance_radius"
+    assert probe in full and probe not in short
     assert "--train.steps" not in full and "--train.model" not in full

@@ -19,6 +19,8 @@ import numpy as np
 
 EXIT_USAGE = 2
 EXIT_INTERRUPTED = 130
+OUTCOME_HOLD_S = 1.5
+"""Seconds a video holds each episode's last frame, so its outcome can be read."""
 
 
 class CLIError(Exception):
@@ -51,6 +53,37 @@ def _env_config(args: argparse.Namespace) -> Any:
 
     over = {k.removeprefix("env."): v for k, v in overrides_from_args(args).items()}
     return apply_overrides(EnvConfig(), over)
+
+
+class _CaptionedPolicy:
+    """A policy that tells the environment's rendering who acts, which episode, what happened.
+
+    Each action sets ``env.render_info``'s marker from the policy's ``last_decision`` (an OOD
+    state, a heuristic override) before the step's frame is drawn; each reset advances the
+    episode counter.
+    """
+
+    def __init__(self, policy: Any, env: Any, episodes: int):
+        self.policy, self.env, self.episodes = policy, env, episodes
+        name = str(getattr(policy, "name", "policy"))
+        parts = Path(name).parts
+        self.name = "/".join(parts[-2:]) if len(parts) > 2 else name  # a checkpoint's run/file
+        self.done = 0
+        env.render_info.update(policy=self.name, episode=f"episode 1/{episodes}", marker=None)
+
+    def reset(self) -> None:
+        self.done += 1
+        self.env.render_info.update(episode=f"episode {self.done}/{self.episodes}", marker=None)
+        self.policy.reset()
+
+    def act(self, obs: Any, env: Any) -> np.ndarray:
+        action = self.policy.act(obs, env)
+        d = getattr(self.policy, "last_decision", {})
+        marker = "override" if d.get("overridden") else None
+        if marker is None and d.get("in_distribution") is False:
+            marker = "OOD"
+        self.env.render_info["marker"] = marker
+        return np.asarray(action)
 
 
 def _run_policy(
@@ -138,15 +171,27 @@ def _run_policy(
                 + (f", nnt {rec.nnt:.2f}" if rec.nnt is not None else "")
             )
 
-        on_frame: Callable[[np.ndarray], None] | None = frames.append if render else None
+        on_frame: Callable[[np.ndarray], None] | None = None
+        on_episode: Callable[[EpisodeRecord], None] = progress
+        actor: Any = policy
+        if render:
+            on_frame = frames.append
+            actor = _CaptionedPolicy(policy, env, n)
+
+            def held(rec: EpisodeRecord, _inner: Any = progress, _f: int = fps) -> None:
+                frames.extend([frames[-1]] * int(OUTCOME_HOLD_S * _f))  # hold the outcome
+                _inner(rec)
+
+            on_episode = held
+
         records.extend(
             run_episodes(
                 env,
-                policy,
+                actor,
                 n,
                 seed,
                 on_frame=on_frame,
-                progress=progress,
+                progress=on_episode,
                 on_step=record_step if writer is not None else None,
             )
         )

@@ -295,3 +295,18 @@ def test_counterfactual_human_check_is_what_the_other_action_would_have_met(tmp_
         if terminated or truncated:
             env.reset(options={"soft": True})
     assert 0 < raised < 300  # both answers occur
+
+
+def test_render_marks_safety_events_and_names_the_episode():
+    from drmpc.sim.render import RenderFrame, render_frame
+
+    base = RenderFrame(np.array([[0.0, 0.0], [4.0, 0.0]]), 1.6, (1.0, 0.0, 0.0))
+    plain = render_frame(RenderFrame(base.path_nodes, 1.6, base.robot_pose, legend=False))
+    legend = render_frame(base)
+    marked = render_frame(
+        RenderFrame(base.path_nodes, 1.6, base.robot_pose, marker="override", episode="episode 2/5")
+    )
+    assert (legend != plain).any() and (marked != legend).any()
+    # The override ring is red around the robot.
+    red = (marked[..., 0] > 180) & (marked[..., 1] < 80) & (marked[..., 2] < 80)
+    assert red.sum() > 50

@@ -146,6 +146,8 @@ class HeuristicPolicy:
     def __init__(self, config: HeuristicConfig | None = None) -> None:
         self.config = config if config is not None else HeuristicConfig()
         self.backup_actions: FloatArray = np.asarray(self.config.backup_actions, np.float64)
+        #: ``{"overridden": bool}`` of the last :meth:`act` (what videos mark).
+        self.last_decision: dict[str, bool] = {}
 
     def reset(self) -> None:
         """Nothing to reset: the policy is stateless."""
@@ -245,7 +247,8 @@ class HeuristicPolicy:
 
         """
         a_mpc = np.asarray(obs["mpc_actions"], np.float64)[0]
-        action, _ = self.safety_filter(obs, a_mpc, a_mpc)
+        action, overridden = self.safety_filter(obs, a_mpc, a_mpc)
+        self.last_decision = {"overridden": overridden}
         return action
 
 

@@ -142,6 +142,9 @@ class PathCrowdEnv(gym.Env[Observation, np.ndarray]):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"unsupported render_mode {render_mode!r}; use 'rgb_array'")
         self.render_mode = render_mode
+        #: Captions the caller adds to rendered frames: ``policy``, ``episode`` (a counter
+        #: such as ``"episode 2/10"``) and ``marker`` (``"OOD"`` or ``"override"``).
+        self.render_info: dict[str, str | None] = {}
         self.spec_scenario = load_scenario(scenario) if isinstance(scenario, str) else scenario
         cfg = config or EnvConfig()
         hs = self.spec_scenario.humans
@@ -350,6 +353,9 @@ class PathCrowdEnv(gym.Env[Observation, np.ndarray]):
             outcome=self._episode.outcome,
             title=self.spec_scenario.name,
             annotation=f"v={self._last_action[0]:.2f} w={self._last_action[1]:+.2f}",
+            policy=self.render_info.get("policy"),
+            episode=self.render_info.get("episode"),
+            marker=self.render_info.get("marker"),
         )
         return render_frame(frame, size=cfg.render_size, view_bounds=self._view_bounds())
 

@@ -38,6 +38,11 @@ OUTCOME_COLOURS: dict[str, RGB] = {
     "actuation": (215, 130, 0),
     "timeout": (110, 110, 110),
 }
+MARKER_COLOURS: dict[str, RGB] = {"OOD": (0, 165, 165), "override": (210, 30, 30)}
+MARKER_LABELS: dict[str, str] = {
+    "OOD": "OOD: CVMM check passed",
+    "override": "heuristic override (CVMM: unsafe)",
+}
 
 # Drawing at twice the size and downscaling gives smooth edges at a small cost.
 _SUPERSAMPLE = 2
@@ -69,6 +74,11 @@ class RenderFrame:
         title: a title line (scenario name, for example), or ``None``.
         policy: the policy's name, shown after the title, or ``None``.
         annotation: a per-step note such as the chosen action, shown at the bottom.
+        episode: an episode counter such as ``"episode 2/10"``, shown under the title.
+        marker: a safety-pipeline event of this step (``"OOD"``: out of distribution, the
+            CVMM check let the action through; ``"override"``: the heuristic replaced it),
+            drawn as a ring around the robot and named in the caption, or ``None``.
+        legend: draw the legend of the symbols (bottom right).
 
     """
 
@@ -88,6 +98,9 @@ class RenderFrame:
     title: str | None = None
     policy: str | None = None
     annotation: str | None = None
+    episode: str | None = None
+    marker: str | None = None
+    legend: bool = True
 
 
 def fit_view_bounds(
@@ -317,7 +330,17 @@ def render_frame(
         width=max(2, round(rr / 5)),
     )
 
+    if frame.marker:
+        ring = MARKER_COLOURS.get(frame.marker, TEXT_COLOUR)
+        r_out = rr + 4 * ss
+        draw.ellipse(
+            [rc[0] - r_out, rc[1] - r_out, rc[0] + r_out, rc[1] + r_out],
+            outline=ring,
+            width=3 * ss,
+        )
     _draw_captions(img, frame, ss)
+    if frame.legend:
+        _draw_legend(img, ss)
     small = img.resize((width, height), Image.Resampling.LANCZOS) if ss > 1 else img
     return np.asarray(small, dtype=np.uint8)
 
@@ -332,8 +355,15 @@ def _draw_captions(img: Image.Image, frame: RenderFrame, ss: int) -> None:
     overlay = Image.new("RGBA", img.size, (0, 0, 0, 0))
     draw = ImageDraw.Draw(overlay)
     heading = " | ".join(t for t in (frame.title, frame.policy) if t)
+    below: float = edge
     if heading:
-        _text_box(draw, (edge, edge), heading, font, TEXT_COLOUR, pad)
+        below = _text_box(draw, (edge, edge), heading, font, TEXT_COLOUR, pad) + 2 * pad
+    if frame.episode:
+        below = _text_box(draw, (edge, below), frame.episode, font, TEXT_COLOUR, pad) + 2 * pad
+    if frame.marker:
+        colour = MARKER_COLOURS.get(frame.marker, TEXT_COLOUR)
+        label = MARKER_LABELS.get(frame.marker, frame.marker)
+        _text_box(draw, (edge, below), label, bold, colour, pad)
     clock = f"t = {frame.time:6.2f} s   step {frame.step}"
     bottom = _text_box(draw, (W - edge, edge), clock, font, TEXT_COLOUR, pad, anchor="ra")
     if frame.outcome:
@@ -342,6 +372,36 @@ def _draw_captions(img: Image.Image, frame: RenderFrame, ss: int) -> None:
         _text_box(draw, (W - edge, y), frame.outcome, bold, colour, pad, anchor="ra")
     if frame.annotation:
         _text_box(draw, (edge, H - edge), frame.annotation, font, TEXT_COLOUR, pad, anchor="ld")
+    img.paste(Image.alpha_composite(img.convert("RGBA"), overlay).convert("RGB"))
+
+
+def _draw_legend(img: Image.Image, ss: int) -> None:
+    """Symbols and their meaning, bottom right."""
+    W, H = img.size
+    font = _font(11 * ss)
+    items = [  # (text, colour, ring): rings mark the robot at safety-pipeline events
+        ("robot", ROBOT_COLOUR, False),
+        ("person", HUMAN_COLOUR, False),
+        ("standing person", STATIC_HUMAN_COLOUR, False),
+        ("OOD, CVMM check passed", MARKER_COLOURS["OOD"], True),
+        ("heuristic override", MARKER_COLOURS["override"], True),
+    ]
+    overlay = Image.new("RGBA", img.size, (0, 0, 0, 0))
+    draw = ImageDraw.Draw(overlay)
+    line = 15 * ss
+    r = 4 * ss
+    x0 = W - 6 * ss - max(int(draw.textlength(t, font=font)) for t, _, _ in items) - 4 * r
+    y = H - 6 * ss - line * len(items)
+    draw.rectangle([x0 - 4 * ss, y - 4 * ss, W - 3 * ss, H - 3 * ss], fill=(255, 255, 255, 200))
+    for text, colour, ring in items:
+        cy = y + line // 2
+        box = [x0, cy - r, x0 + 2 * r, cy + r]
+        if ring:
+            draw.ellipse(box, outline=(*colour, 255), width=max(2, ss))
+        else:
+            draw.ellipse(box, fill=(*colour, 255))
+        draw.text((x0 + 3 * r, cy), text, font=font, fill=(*TEXT_COLOUR, 255), anchor="lm")
+        y += line
     img.paste(Image.alpha_composite(img.convert("RGBA"), overlay).convert("RGB"))
 
 

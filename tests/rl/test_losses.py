@@ -207,3 +207,19 @@ def test_sac_update_runs(actor_cls):
     metrics = learner.update(_batch(obs, 8, 2))
     assert all(math.isfinite(v) for v in metrics.values())
     assert any(not torch.equal(before[k], v) for k, v in learner.actor.state_dict().items())
+
+
+def test_clipped_soft_value_takes_the_min_of_the_critics():
+    import torch
+
+    from drmpc.rl.losses import dsac_soft_value
+
+    probs = torch.tensor([[0.25, 0.75]])
+    logp = probs.log()
+    q1, q2 = torch.tensor([[1.0, 4.0]]), torch.tensor([[3.0, 2.0]])
+    zero = torch.zeros(1, 2)
+    t = torch.tensor(0.0)
+    mean = dsac_soft_value(probs, logp, q1, q2, zero, t, torch.zeros(2))
+    low = dsac_soft_value(probs, logp, q1, q2, zero, t, torch.zeros(2), clipped=True)
+    assert mean.item() == pytest.approx(0.25 * 2.0 + 0.75 * 3.0)
+    assert low.item() == pytest.approx(0.25 * 1.0 + 0.75 * 2.0)

@@ -58,6 +58,10 @@ class DSACConfig:
         q_clip: c of the Q-clip loss; ``None`` for the plain squared TD error (ref: 0.5).
         actor_q: ``"mean"`` or ``"min"`` of the two critics in the actor loss (Zhou et al.'s
             double average Q uses the mean; the ref code uses the min).
+        target_q: ``"mean"`` or ``"min"`` of the two target critics in the soft value of s'
+            (paper, after Zhou et al.: the mean, "double average"; ``"min"``: clipped double
+            Q as in TD3 and continuous SAC, against over-estimation of the blended
+            continuous actions the actor optimises).
         beta_decay_every: every this many updates beta is multiplied by ``beta_decay_factor``
             (0 = off; ref: on, every 100 updates, "not necessary").
         beta_decay_factor: the factor (ref: 0.99).
@@ -77,12 +81,14 @@ class DSACConfig:
     target_entropy_alpha: float = -1.5
     q_clip: float | None = 0.5
     actor_q: str = "mean"
+    target_q: str = "mean"
     beta_decay_every: int = 0
     beta_decay_factor: float = 0.99
 
     def __post_init__(self) -> None:
-        if self.actor_q not in ("mean", "min"):
-            raise ValueError(f"actor_q must be 'mean' or 'min', got {self.actor_q!r}")
+        for name in ("actor_q", "target_q"):
+            if getattr(self, name) not in ("mean", "min"):
+                raise ValueError(f"{name} must be 'mean' or 'min', got {getattr(self, name)!r}")
 
 
 @dataclass(frozen=True)
@@ -236,7 +242,14 @@ class DSACLearner:
             q_next = self.target_critics.q_values(target_state[:, b:], nxt.actions)  # (E, B, C)
             q_taken_target = self.target_critics.q_values(target_state[:, :b], action[:, None])
             v_next = losses.dsac_soft_value(
-                nxt.probs, nxt.log_probs, q_next[0], q_next[1], nxt.alpha_log_prob, t_cat, t_alpha
+                nxt.probs,
+                nxt.log_probs,
+                q_next[0],
+                q_next[1],
+                nxt.alpha_log_prob,
+                t_cat,
+                t_alpha,
+                clipped=cfg.target_q == "min",
             )
             y = losses.td_target(batch.reward, batch.terminated, v_next, cfg.discount)
 

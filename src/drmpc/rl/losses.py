@@ -32,8 +32,11 @@ def dsac_soft_value(
     alpha_log_prob: Tensor,
     temp_categorical: Tensor,
     temp_alpha: Tensor,
+    clipped: bool = False,
 ) -> Tensor:
     """Soft state value V(s) = E_{j~p}[mean(Q1, Q2)_j - t_cat log p_j - t_j log pi(alpha_j)].
+
+    With ``clipped`` the min of the two critics replaces their mean (clipped double Q).
 
     Args:
         probs: ``(B, C)`` cell probabilities p.
@@ -43,12 +46,14 @@ def dsac_soft_value(
         alpha_log_prob: ``(B, C)`` log pi(alpha_j) of each cell's alpha sample.
         temp_categorical: scalar temperature of the categorical entropy.
         temp_alpha: ``(C,)`` per-cell temperatures of the alpha entropies.
+        clipped: take the min of the critics instead of their mean.
 
     Returns:
         ``(B,)``.
     """
-    q_mean = 0.5 * (q1 + q2)  # double *average* Q (Zhou et al.), not the min
-    return (probs * (q_mean - temp_categorical * log_probs - temp_alpha * alpha_log_prob)).sum(-1)
+    # Double *average* Q (Zhou et al.) by default; the min is the clipped-double-Q option.
+    q = torch.minimum(q1, q2) if clipped else 0.5 * (q1 + q2)
+    return (probs * (q - temp_categorical * log_probs - temp_alpha * alpha_log_prob)).sum(-1)
 
 
 def td_target(reward: Tensor, terminated: Tensor, next_value: Tensor, discount: float) -> Tensor:

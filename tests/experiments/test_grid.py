@@ -140,7 +140,7 @@ def test_tiny_table1_grid_end_to_end(table1):
     md = files.markdown.read_text()
     for label in ("ORCA", "DRL", "Residual DRL", "DR-MPC", "DR-MPC w/ OOD"):
         assert f"| {label} |" in md
-    assert "| Model | SR ↑ | EDR ↓ | SHRR ↓ | SCRR ↓ | ATR ↓ | NNT ↓ | Runs |" in md
+    assert "| Model | SR ↑ | EDR ↓ | SHRR ↓ | SCRR ↓ | ATR ↓ | NNT ↓ | Return ↑ | Runs |" in md
     returns = md.split("**Training return**")[1]
     for label in ("DRL", "Residual DRL", "DR-MPC", "DR-MPC w/ OOD"):
         assert f"| {label} |" in returns

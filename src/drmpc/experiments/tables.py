@@ -39,10 +39,16 @@ COLUMNS = (
     ("scrr", "SCRR ↓"),
     ("atr", "ATR ↓"),
     ("nnt", "NNT ↓"),
+    ("return", "Return ↑"),
 )
-"""The paper's columns: summary key and header."""
+"""The paper's columns, then the return per episode under the paper's reward (the objective
+the learned rows optimise, measured on the same episodes as every other row): summary key
+and header."""
 
-CSV_EXTRA = ("disturbance", "deviation")
+CELL_SPECS = {"return": ".1f"}
+"""Number formats other than two decimals."""
+
+CSV_EXTRA = ("disturbance", "deviation", "return_per_step")
 """Also in the CSV (not in the paper's tables, but in the evaluation's summary)."""
 
 LABELS = {
@@ -246,7 +252,11 @@ def format_markdown(rows: Sequence[TableRow], title: str | None = None) -> str:
     lines.append("|" + "|".join(["---", *(":---:" for _ in COLUMNS), "---:"]) + "|")
     for row in rows:
         s = row.summary
-        cells = [format_cell(s[k] if s else None, s["ci95"][k] if s else None) for k, _ in COLUMNS]
+        cells = [
+            format_cell(s.get(k) if s else None, s["ci95"].get(k) if s else None,
+                        CELL_SPECS.get(k, ".2f"))
+            for k, _ in COLUMNS
+        ]  # fmt: skip
         runs = str(row.runs) if row.runs == row.expected else f"{row.runs}/{row.expected}"
         lines.append("| " + " | ".join([row.label, *cells, runs]) + " |")
     return "\n".join(lines) + "\n"

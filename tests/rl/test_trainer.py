@@ -291,3 +291,14 @@ def test_critic_check_reports_q_against_the_realised_return(tmp_path):
     )
     assert all(np.isfinite(v) for v in last.values())
     assert 0.0 <= last["rollout/departs_from_mpc"] <= 1.0
+
+
+def test_temporaries_of_a_killed_write_are_removed_at_the_next_start(tmp_path):
+    run = tmp_path / "run"
+    run.mkdir()
+    stale = [run / ".checkpoint.pt.k2j3.tmp", run / ".policy_step002500.pt.x9.tmp"]
+    for f in stale:
+        f.write_bytes(b"partial")
+    (run / "notes.tmp").write_text("not ours")
+    Trainer(small(steps=10), run, progress=False)
+    assert not any(f.exists() for f in stale) and (run / "notes.tmp").exists()

@@ -45,6 +45,25 @@ def _atomic_write(path: Path, write: Any) -> None:
         raise
 
 
+def remove_stale_temporaries(folder: str | Path) -> list[Path]:
+    """Delete the temporary files that writes killed mid-way left in ``folder``.
+
+    Only names of this module's own temporaries (``.<name>.<random>.tmp``) are touched; call
+    it when a run starts, while no other process writes into the folder.
+
+    Returns:
+        The files removed.
+    """
+    removed = []
+    root = Path(folder)
+    if root.is_dir():
+        for f in root.glob(".*.tmp"):
+            if f.is_file():
+                f.unlink(missing_ok=True)
+                removed.append(f)
+    return removed
+
+
 def atomic_write_text(path: str | Path, text: str) -> None:
     """Write ``text`` to ``path`` atomically; a file that already holds it is left untouched.
 

@@ -34,7 +34,13 @@ from drmpc.obs.builder import Observation
 from drmpc.rl.agents import Agent, AgentConfig, Decision, make_agent
 from drmpc.rl.buffer import ReplayBuffer
 from drmpc.rl.diagnostics import critic_check, horizon_steps
-from drmpc.rl.io import MetricsLog, atomic_write_json, load_checkpoint, save_checkpoint
+from drmpc.rl.io import (
+    MetricsLog,
+    atomic_write_json,
+    load_checkpoint,
+    remove_stale_temporaries,
+    save_checkpoint,
+)
 from drmpc.rl.provenance import machine_changes, machine_info
 from drmpc.safety.heuristic import HeuristicConfig, HeuristicPolicy
 from drmpc.safety.ood import KNNOODDetector, OODConfig
@@ -382,6 +388,7 @@ class Trainer:
         restart: bool = False,
     ):
         self.out = Path(out_dir)
+        remove_stale_temporaries(self.out)  # left by a kill during a checkpoint write
         self.start_step = 0
         state: dict[str, Any] | None = None
         if resume:

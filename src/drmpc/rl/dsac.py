@@ -306,6 +306,13 @@ class DSACLearner:
                     "q/taken": q_taken.mean(),
                     "q/target": y.mean(),
                     "q/policy": (out.probs * q_pi).sum(-1).mean(),
+                    # Where the actor's actions sit relative to the critics' disagreement: an
+                    # actor that maximises the critics' mean seeks actions where one of them
+                    # is optimistic, and |Q1 - Q2| there exceeds that at the stored actions.
+                    "q/disagreement_policy": (out.probs * (q_cells[0] - q_cells[1]).abs())
+                    .sum(-1)
+                    .mean(),
+                    "q/disagreement_taken": (q_taken[0] - q_taken[1]).abs().mean(),
                     "policy/entropy_categorical": entropy,
                     "policy/entropy_alpha": -(out.probs * out.alpha_log_prob).sum(-1).mean(),
                     "policy/alpha_mean": (out.probs * out.alpha).sum(-1).mean(),

@@ -455,6 +455,31 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
     return 1 if result.failed else 0
 
 
+def _cmd_screen(args: argparse.Namespace) -> int:
+    from drmpc.experiments.screen import parse_variant, run_screen
+    from drmpc.rl.trainer import MODELS
+
+    if args.model not in MODELS:
+        raise CLIError(f"--model {args.model!r}: use one of {', '.join(MODELS)}")
+    for opt, low in (("steps", 1), ("episodes", 1), ("workers", 0)):
+        if getattr(args, opt) < low:
+            raise CLIError(f"--{opt} must be at least {low}, got {getattr(args, opt)}")
+    try:
+        seeds = sorted({int(s) for s in _comma_list(args.seeds, "--seeds") or []})
+    except ValueError:
+        raise CLIError(f"--seeds takes integers like 0,1,2, got {args.seeds!r}") from None
+    variants = [parse_variant(v) for v in args.variant]
+    if len({v.name for v in variants}) != len(variants):
+        raise CLIError("--variant names must differ")
+    baselines = _comma_list(args.compare, "--compare") or []
+    text = run_screen(
+        Path(args.out), variants, args.model, seeds, args.steps, args.episodes, baselines,
+        workers=args.workers,
+    )  # fmt: skip
+    print(text, end="")
+    return 0
+
+
 def _print_grid_status(
     table: str,
     specs: Sequence[Any],
@@ -690,6 +715,32 @@ def build_parser(
         "the training time spent and an estimate of the time left, and exit",
     )
     ex.set_defaults(func=_cmd_experiment)
+
+    sc = sub.add_parser(
+        "screen",
+        help="short runs of config variants side by side, paired against fixed policies",
+        description="Train each --variant at each seed, evaluate every final policy and the "
+        "--compare policies on the same episodes, and write screen.md/screen.json with the "
+        "paired differences and training diagnostics. Re-running continues a screen.",
+    )
+    sc.add_argument(
+        "--variant",
+        action="append",
+        required=True,
+        metavar="NAME[:KEY=VALUE;...]",
+        help="a named set of config overrides, e.g. paper or minq:agent.dsac.actor_q=min "
+        "(repeatable)",
+    )
+    sc.add_argument("--model", default="dr-mpc", help="model kind (default dr-mpc)")
+    sc.add_argument("--seeds", default="0,1,2", help="training seeds (default 0,1,2)")
+    sc.add_argument("--steps", type=int, default=3_000, help="data steps per run (default 3000)")
+    sc.add_argument("--episodes", type=int, default=60, help="evaluation episodes (default 60)")
+    sc.add_argument(
+        "--compare", default="mpc,heuristic", help="reference policies (default mpc,heuristic)"
+    )
+    sc.add_argument("--workers", type=int, default=2, help="training processes (default 2)")
+    sc.add_argument("--out", required=True, help="screen folder")
+    sc.set_defaults(func=_cmd_screen)
 
     pl = sub.add_parser("plot", help="training curves of run folders as a PNG")
     pl.add_argument("runs", nargs="+", help="run folders written by drmpc train")

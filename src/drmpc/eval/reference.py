@@ -8,6 +8,7 @@ seed (hence the same crowd at the start), the same rolling windows and reward te
 
 from __future__ import annotations
 
+import hashlib
 import json
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -95,12 +96,21 @@ def reference_levels(
     run_dirs: Sequence[str | Path],
     policies: Sequence[str] = REFERENCE_POLICIES,
     steps: int = 10_000,
+    cache: str | Path | None = None,
 ) -> dict[str, float]:
     """Mean reward per window of each policy in the training task of ``run_dirs``.
 
     Each run's own configuration (environment, scenario, seed, window) is replayed with the
-    fixed policy for ``steps`` data steps; the level is the mean over complete windows and
-    over the runs (the levels the curve figure draws beside the learned runs).
+    fixed policy for ``steps`` data steps (at most the run's own length); the level is the
+    mean over complete windows and over the runs (the levels the curve figure draws beside
+    the learned runs).
+
+    Args:
+        run_dirs: training run folders.
+        policies: the fixed policies.
+        steps: data steps of each reference run.
+        cache: a JSON file keeping each (policy, seed, task) level, so that redrawing a
+            figure does not run the references again.
     """
     from drmpc.config_io import from_dict
     from drmpc.rl.trainer import ExperimentConfig
@@ -111,17 +121,29 @@ def reference_levels(
         if not path.is_file():
             raise FileNotFoundError(f"{path} does not exist")
         configs.append(from_dict(ExperimentConfig, json.loads(path.read_text())))
-    seen: dict[tuple[str, int, str], float] = {}
+    cache_path = Path(cache) if cache is not None else None
+    seen: dict[str, float] = {}
+    if cache_path is not None and cache_path.is_file():
+        try:
+            seen = {str(k): float(v) for k, v in json.loads(cache_path.read_text()).items()}
+        except (ValueError, AttributeError):
+            seen = {}  # unreadable: recompute
     out: dict[str, float] = {}
     for pol in policies:
         levels = []
         for cfg in configs:
             t = cfg.train
-            key = (pol, t.seed, json.dumps(to_dict(cfg.env), sort_keys=True) + t.scenario)
+            n = max(min(steps, t.steps), t.window)
+            task = hashlib.sha1(
+                (json.dumps(to_dict(cfg.env), sort_keys=True) + t.scenario).encode()
+            ).hexdigest()[:12]
+            key = f"{pol}|seed {t.seed}|{n} steps|window {t.window}|task {task}"
             if key not in seen:
-                recs = reference_curve(pol, steps, t.seed, t.scenario, cfg.env, t.window, t.window)
-                seen[key] = float(np.mean([r["rollout/reward_sum"] for r in recs
-                                           if int(r["step"]) % t.window == 0]))  # fmt: skip
+                recs = reference_curve(pol, n, t.seed, t.scenario, cfg.env, t.window, t.window)
+                windows = [r["rollout/reward_sum"] for r in recs if int(r["step"]) % t.window == 0]
+                seen[key] = float(np.mean(windows))
             levels.append(seen[key])
         out[pol] = float(np.mean(levels))
+    if cache_path is not None:
+        atomic_write_json(cache_path, seen)
     return out

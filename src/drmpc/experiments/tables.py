@@ -45,6 +45,9 @@ COLUMNS = (
 the learned rows optimise, measured on the same episodes as every other row): summary key
 and header."""
 
+REFERENCE_LEVELS_FILE = "reference_levels.json"
+"""Beside a table's curve figure: the cached reward levels of its reference lines."""
+
 CELL_SPECS = {"return": ".1f"}
 """Number formats other than two decimals."""
 
@@ -452,13 +455,22 @@ def plot_curves(rows: Sequence[TableRow], out: str | Path) -> Path | None:
     it through a stand-in folder whose config names the row instead.
     """
     from drmpc.eval.curves import plot_training_curves
+    from drmpc.eval.reference import reference_levels
 
     runs = [(row.name, d) for row in rows for d in row.run_dirs]
     if not runs:
         return None
+    # The levels of mpc and heuristic in the same task (under the first row's reward: the
+    # rows of a reward ablation each train on another one), kept beside the figure.
+    envs = {d: json.loads((d / "config.json").read_text()).get("env") for _, d in runs}
+    first_env = envs[runs[0][1]]
+    levels = reference_levels(
+        [d for _, d in runs if envs[d] == first_env],
+        cache=Path(out).with_name(REFERENCE_LEVELS_FILE),
+    )
     models = {d: json.loads((d / "config.json").read_text())["train"]["model"] for _, d in runs}
     if all(models[d] == name for name, d in runs):
-        return plot_training_curves([d for _, d in runs], out)
+        return plot_training_curves([d for _, d in runs], out, reference_levels=levels)
     with tempfile.TemporaryDirectory(prefix="drmpc-curves-") as tmp:
         stand_ins = []
         for name, d in runs:
@@ -470,7 +482,7 @@ def plot_curves(rows: Sequence[TableRow], out: str | Path) -> Path | None:
             except OSError:  # no symlinks here (some file systems): copy instead
                 (s / "metrics.jsonl").write_bytes((d / "metrics.jsonl").read_bytes())
             stand_ins.append(s)
-        return plot_training_curves(stand_ins, out)
+        return plot_training_curves(stand_ins, out, reference_levels=levels)
 
 
 TITLES = {

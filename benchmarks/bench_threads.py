@@ -99,6 +99,7 @@ def main() -> None:
     ap.add_argument("--updates", type=int, default=40, help="timed updates per measurement")
     ap.add_argument("--repeats", type=int, default=3, help="interleaved rounds")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
+    ap.add_argument("--out", default=None, help="also write the JSON object to this file")
     args = ap.parse_args()
     results: dict[str, dict[str, list[float]]] = {
         load: {s: [] for s in SETTINGS} for load in ("alone", "beside busy loop")
@@ -124,6 +125,13 @@ def main() -> None:
         # Pace ratios (higher is faster): the target is auto / 1 >= 0.7 beside the busy loop.
         "pace_vs_one_thread": {load: {s: m["1"] / m[s] for s in m} for load, m in med.items()},
     }
+    if args.out:
+        import platform
+
+        summary["machine"] = {"processor": platform.processor(), "python": sys.version.split()[0]}
+        with open(args.out, "w") as f:
+            json.dump(summary, f, indent=2)
+            f.write("\n")
     if args.json:
         print(json.dumps(summary, indent=2))
         return

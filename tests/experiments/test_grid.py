@@ -97,7 +97,7 @@ def test_cells_are_mean_and_confidence_interval_across_seeds(tmp_path):
     md = format_markdown([row])
     # n = 2: t(0.975, 1) * sd / sqrt(2) = 12.706 * 0.1
     assert "| m | 0.60 ± 1.27 | 0.00 ± 0.00 | 0.40 ± 1.27 |" in md
-    assert "1.20 ± 0.00 | 2/3 |" in md
+    assert "1.20 ± 0.00 | - | 2/3 |" in md  # no return in an old eval.json: "-"
 
 
 @pytest.fixture(scope="module")
@@ -389,7 +389,7 @@ def test_parts_of_a_grid_add_up_and_the_table_says_how_many_seeds_each_row_has(
             str(STEPS), "--episodes", "2", "--workers", "0", "--out", str(root)]  # fmt: skip
     assert main(argv) == 0
     out, err = capsys.readouterr()
-    assert "1 runs, 0 baselines" in err and "1 to do (fresh)" in err
+    assert "1 run, 0 baselines" in err and "1 to do (fresh)" in err
     listed = json.loads((root / "grid.json").read_text())
     assert [r["run_id"] for r in listed["runs"]] == [
         "drl-seed0", "residual-drl-seed0", "dr-mpc-seed0", "dr-mpc-ood-seed0", "dr-mpc-seed1",

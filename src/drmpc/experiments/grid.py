@@ -1339,6 +1339,7 @@ def _write_grid_json(
         old = _read_json(root / GRID_FILE) or {}
         same = _same_grid(old, name, eval_meta, base_overrides)
         before = {r.get("run_id"): r for r in old.get("runs", [])} if same else {}
+        old_bases = {b.get("name"): b for b in old.get("baselines", [])} if same else {}
 
         def status(key: str) -> dict[str, Any]:
             r = results.get(key)
@@ -1349,6 +1350,10 @@ def _write_grid_json(
                 return theirs or {"status": "pending"}
             if r is None:
                 return {"status": "pending"}
+            kept = before.get(key, {}) or old_bases.get(key, {})
+            if r.status == "skipped" and kept.get("status") not in (None, "pending", "failed"):
+                # Found complete: keep how it was completed, so a re-run changes nothing.
+                return {"status": kept["status"]}
             out: dict[str, Any] = {"status": r.status}
             if r.error is not None:
                 out["error"] = r.error
@@ -1388,7 +1393,10 @@ def _write_grid_json(
             "base_overrides": dict(base_overrides or {}),
             "backend": backend,
         }
-        if {k: v for k, v in old.items() if k != "updated"} == json.loads(json.dumps(new)):
+        volatile = ("updated", "backend")  # how the last call ran, not what the grid holds
+        if {k: v for k, v in old.items() if k not in volatile} == json.loads(
+            json.dumps({k: v for k, v in new.items() if k not in volatile})
+        ):
             return  # nothing changed: leave the file (and its time stamp) as it is
         atomic_write_json(
             root / GRID_FILE, {**new, "updated": time.strftime("%Y-%m-%dT%H:%M:%S%z")}

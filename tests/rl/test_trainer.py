@@ -173,7 +173,7 @@ def test_training_curve_figure(tmp_path):
 
 
 def test_cvmm_counts_ask_the_counterfactual_at_every_override(tmp_path, monkeypatch):
-    from drmpc.rl.trainer import CVMM_COUNTS, Rolling
+    from drmpc.rl.rolling import CVMM_COUNTS, Rolling
 
     asked = []
     real = PathCrowdEnv.counterfactual_human_check

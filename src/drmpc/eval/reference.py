@@ -19,7 +19,7 @@ import numpy as np
 from drmpc.config_io import to_dict
 from drmpc.policies import make_policy
 from drmpc.rl.io import atomic_write_json
-from drmpc.rl.trainer import DEPART_TOLERANCE, Rolling
+from drmpc.rl.rolling import DEPART_TOLERANCE, Rolling
 from drmpc.sim.env import EnvConfig, PathCrowdEnv
 from drmpc.sim.rewards import REWARD_TERMS
 

@@ -5,7 +5,7 @@ import sys
 
 import pytest
 
-from drmpc.cli import _print_grid_status, main
+from drmpc.cli import main, print_grid_status
 from drmpc.config_io import to_dict
 from drmpc.experiments.grid import (
     ABLATIONS,
@@ -305,7 +305,7 @@ def test_a_start_without_its_checkpoint_restarts_and_its_time_is_kept_as_discard
     assert [r.status for r in result.runs] == ["trained"]
     timing = json.loads((run / "timing.json").read_text())
     assert timing["discarded_seconds"] == 2400.0
-    _print_grid_status("ablation", [spec], (), tmp_path, 1)
+    print_grid_status("ablation", [spec], (), tmp_path, 1)
     header = capsys.readouterr().out.splitlines()[0]
     assert "of training so far (and 40.0 min on starts redone from scratch)" in header
     assert 0 < timing["train_seconds"] < 1800.0 and timing["sessions"] == 1

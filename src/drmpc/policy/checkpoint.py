@@ -25,6 +25,7 @@ import numpy as np
 import torch
 
 from drmpc.control.mpc import MPCConfig
+from drmpc.core.names import MODELS
 from drmpc.rl.io import CheckpointError, load_checkpoint
 from drmpc.safety.heuristic import HeuristicConfig, HeuristicPolicy
 from drmpc.safety.ood import KNNOODDetector, OODConfig
@@ -35,8 +36,6 @@ if TYPE_CHECKING:
     from drmpc.rl.agents import Agent
     from drmpc.sim.env import PathCrowdEnv
 
-MODELS: tuple[str, ...] = ("dr-mpc", "dr-mpc-ood", "drl", "residual-drl")
-"""Model kinds a policy checkpoint may hold (those ``drmpc train`` trains)."""
 
 
 STRUCTURAL_FIELDS = {

@@ -43,6 +43,7 @@ import torch
 import zmq
 
 from drmpc.config_io import from_dict, to_dict
+from drmpc.core.names import REMOTE_MODELS
 from drmpc.policy.checkpoint import apply_policy_weights
 from drmpc.rl.agents import Agent, make_agent
 from drmpc.rl.buffer import ReplayBuffer, observation_shapes
@@ -74,7 +75,6 @@ from drmpc.sim.env import PathCrowdEnv
 from drmpc.sim.rewards import REWARD_TERMS
 from drmpc.threads import configure_torch_threads
 
-REMOTE_MODELS = ("dr-mpc", "dr-mpc-ood")
 """Models the actor-learner mode trains (the paper trained DR-MPC on its robot)."""
 
 PAPER_PAUSE_EVERY = 500

@@ -27,6 +27,7 @@ import numpy as np
 import torch
 
 from drmpc.config_io import from_dict, to_dict
+from drmpc.core.names import MODELS
 from drmpc.obs.builder import Observation
 from drmpc.rl.agents import Agent, AgentConfig, Decision, make_agent
 from drmpc.rl.buffer import ReplayBuffer
@@ -47,9 +48,6 @@ from drmpc.sim.env import OUTCOMES, EnvConfig, PathCrowdEnv
 from drmpc.sim.rewards import REWARD_TERMS
 from drmpc.sim.snapshot import restore, snapshot
 from drmpc.threads import configure_torch_threads
-
-MODELS = ("dr-mpc", "dr-mpc-ood", "drl", "residual-drl")
-"""Models ``drmpc train --model`` accepts (paper Table I's learned rows)."""
 
 
 @dataclass(frozen=True)

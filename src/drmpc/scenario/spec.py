@@ -35,6 +35,7 @@ import numpy as np
 import yaml
 from numpy.typing import NDArray
 
+from drmpc.core.names import BUILTIN_LOGS, HUMAN_MODELS
 from drmpc.scenario.path import Path
 from drmpc.sim.humans.base import Arena
 
@@ -42,10 +43,6 @@ Point = tuple[float, float]
 
 #: Built-in scenario names, in the paper's cycle order, then the cycle itself.
 BUILTIN_SCENARIOS: tuple[str, ...] = ("circle-cw", "line-up", "circle-ccw", "line-down", "paper")
-#: Pedestrian logs shipped in ``drmpc/data/pedestrians`` that ``humans.replay`` may name.
-BUILTIN_LOGS: tuple[str, ...] = ("eth", "hotel", "zara1")
-#: Values accepted for ``humans.model``.
-HUMAN_MODELS: tuple[str, ...] = ("orca", "social_force", "replay")
 
 TOP_LEVEL_KEYS: tuple[str, ...] = ("name", "path", "closed", "corridor_width", "humans", "arena")
 HUMANS_KEYS: tuple[str, ...] = ("count", "model", "static", "replay", "replay_offset")

@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike
 
+from drmpc.core.names import HUMAN_MODELS
 from drmpc.sim.config import CrowdConfig
 from drmpc.sim.humans.base import Arena, HumanModel, HumanPlan
 from drmpc.sim.humans.orca import OrcaHumans
@@ -24,9 +25,6 @@ from drmpc.sim.humans.replay import ReplayHumans, ReplaySpec
 from drmpc.sim.humans.social_force import SocialForceHumans
 from drmpc.sim.humans.spawn import SpawnError
 from drmpc.sim.humans.static import StaticHumans
-
-#: Values accepted for ``CrowdConfig.model``.
-HUMAN_MODELS: tuple[str, ...] = ("orca", "social_force", "replay")
 
 __all__ = [
     "BUILTIN_LOGS",

@@ -19,11 +19,10 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
+from drmpc.core.names import BUILTIN_LOGS
+
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
-
-#: Names accepted by :func:`builtin_log` (files ``<name>.txt`` in ``drmpc/data/pedestrians``).
-BUILTIN_LOGS: tuple[str, ...] = ("eth", "hotel", "zara1")
 
 _COLUMNS = "frame ped_id x y"
 

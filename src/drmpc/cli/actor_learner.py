@@ -18,8 +18,12 @@ import time
 from pathlib import Path
 from typing import Any
 
+from drmpc.cli.common import add_experiment_options
+from drmpc.core.names import REMOTE_MODELS
 
-def _cmd_learner(args: argparse.Namespace) -> int:
+
+def cmd_learner(args: argparse.Namespace) -> int:
+    """``drmpc learner``: receive transitions, update, publish weights."""
     from drmpc.config_io import apply_overrides, overrides_from_args
     from drmpc.rl.remote import LearnerConfig, LearnerService
     from drmpc.rl.trainer import ExperimentConfig, TrainConfig
@@ -79,7 +83,8 @@ def _cmd_learner(args: argparse.Namespace) -> int:
     return 0
 
 
-def _cmd_actor(args: argparse.Namespace) -> int:
+def cmd_actor(args: argparse.Namespace) -> int:
+    """``drmpc actor``: act in the simulator and stream transitions to a learner."""
     from dataclasses import asdict
 
     from drmpc.rl.remote import SimActor
@@ -98,7 +103,7 @@ def _cmd_actor(args: argparse.Namespace) -> int:
     return 0
 
 
-def add_subcommands(sub: Any, with_config_options: bool = True, show_all: bool = False) -> None:
+def add_parsers(sub: Any, with_config_options: bool = True, show_all: bool = False) -> None:
     """Add ``learner`` and ``actor`` to ``drmpc``'s subparsers.
 
     Args:
@@ -115,7 +120,7 @@ def add_subcommands(sub: Any, with_config_options: bool = True, show_all: bool =
         "metrics and checkpoints to --out. Every config field is also an option: "
         "--help-all lists them.",
     )
-    ln.add_argument("--model", choices=("dr-mpc", "dr-mpc-ood"), default="dr-mpc")
+    ln.add_argument("--model", choices=REMOTE_MODELS, default="dr-mpc")
     ln.add_argument(
         "--bind",
         default=None,
@@ -147,12 +152,8 @@ def add_subcommands(sub: Any, with_config_options: bool = True, show_all: bool =
     )
     ln.add_argument("--quiet", action="store_true", help="no progress bar")
     if with_config_options:
-        from drmpc.config_io import add_config_arguments
-        from drmpc.rl.trainer import ExperimentConfig
-
-        duplicates = ("train.model", "train.steps", "train.seed")  # --model, --steps, --seed
-        add_config_arguments(ln, ExperimentConfig, hidden=not show_all, skip=duplicates)
-    ln.set_defaults(func=_cmd_learner)
+        add_experiment_options(ln, show_all)
+    ln.set_defaults(func=cmd_learner)
 
     ac = sub.add_parser(
         "actor",
@@ -173,4 +174,4 @@ def add_subcommands(sub: Any, with_config_options: bool = True, show_all: bool =
         default=60.0,
         help="seconds to wait for the learner's weights before giving up (default 60)",
     )
-    ac.set_defaults(func=_cmd_actor)
+    ac.set_defaults(func=cmd_actor)

@@ -1,0 +1,151 @@
+"""``drmpc train``: train a model in the simulator, or offline from experience logs."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+from drmpc.cli.common import (
+    CONFIG_HELP,
+    EXIT_INTERRUPTED,
+    CLIError,
+    add_experiment_options,
+    eprint,
+)
+from drmpc.core.names import MODELS
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    """``drmpc train``: train in the simulator (or offline with ``--from-log``)."""
+    from drmpc.config_io import apply_overrides, overrides_from_args
+    from drmpc.rl.trainer import (
+        ExperimentConfig,
+        TrainConfig,
+        Trainer,
+        TrainingInterruptedError,
+    )
+
+    if args.from_log or (args.resume and _is_offline_run(args.resume)):
+        return _train_offline(args)
+    if args.updates is not None:
+        raise CLIError("--updates is for offline training; use it with --from-log")
+    if args.restart and not args.resume:
+        raise CLIError("--restart goes with --resume DIR (it starts DIR's run over)")
+    if args.resume:
+        fresh = args.restart and not (Path(args.resume) / "checkpoint.pt").is_file()
+        trainer = Trainer(
+            ExperimentConfig(),
+            args.resume,
+            resume=True,
+            progress=not args.quiet,
+            restart=args.restart,
+        )
+        if fresh:
+            eprint(f"{args.resume} has no checkpoint: starting its run over from step 0")
+        _note_machine_changes(args.resume, trainer.machine_changes)
+    else:
+        cfg = ExperimentConfig(
+            train=TrainConfig(model=args.model, steps=args.steps, seed=args.seed)
+        )
+        cfg = apply_overrides(cfg, overrides_from_args(args))
+        out = args.out or f"runs/{args.model}-seed{args.seed}"
+        if (Path(out) / "checkpoint.pt").exists():
+            raise CLIError(f"{out} already holds a run; use --resume {out} or another --out")
+        trainer = Trainer(cfg, out, progress=not args.quiet)
+    t0 = time.perf_counter()
+    try:
+        final = trainer.run()
+    except TrainingInterruptedError as exc:
+        eprint(f"drmpc: {exc}")
+        return EXIT_INTERRUPTED
+    eprint(f"wrote {final} in {time.perf_counter() - t0:.0f} s")
+    print(str(final))
+    return 0
+
+
+def _note_machine_changes(folder: str, changes: list[str]) -> None:
+    if changes:
+        eprint(
+            f"note: {Path(folder) / 'checkpoint.pt'} was written on another machine or "
+            f"software ({'; '.join(changes)}); the run continues from it, "
+            "but need not be bit-identical to an uninterrupted run"
+        )
+
+
+def _is_offline_run(folder: str) -> bool:
+    cfg = Path(folder) / "config.json"
+    try:
+        return cfg.is_file() and "offline" in json.loads(cfg.read_text())
+    except json.JSONDecodeError as exc:
+        raise CLIError(f"{cfg} is not valid JSON ({exc})") from exc
+
+
+def _train_offline(args: argparse.Namespace) -> int:
+    from drmpc.config_io import apply_overrides, overrides_from_args
+    from drmpc.rl.offline import OfflineTrainer
+    from drmpc.rl.trainer import ExperimentConfig, TrainConfig
+
+    t0 = time.perf_counter()
+    if args.resume:
+        if args.from_log:
+            raise CLIError("--resume continues with the run's own logs; drop --from-log")
+        trainer = OfflineTrainer(
+            ExperimentConfig(), [], args.resume, resume=True, progress=not args.quiet
+        )
+        _note_machine_changes(args.resume, trainer.machine_changes)
+    else:
+        cfg = ExperimentConfig(train=TrainConfig(model=args.model, seed=args.seed))
+        cfg = apply_overrides(cfg, overrides_from_args(args))
+        out = args.out or f"runs/{args.model}-offline-seed{args.seed}"
+        if (Path(out) / "checkpoint.pt").exists():
+            raise CLIError(f"{out} already holds a run; use --resume {out} or another --out")
+        trainer = OfflineTrainer(
+            cfg, args.from_log, out, updates=args.updates, progress=not args.quiet
+        )
+    eprint(
+        f"{len(trainer.buffer)} logged transitions, {trainer.updates} updates "
+        f"({trainer.done} done) into {trainer.out}"
+    )
+    final = trainer.run()
+    eprint(f"wrote {final} in {time.perf_counter() - t0:.0f} s")
+    print(str(final))
+    return 0
+
+
+def add_parser(sub: Any, with_train_options: bool, show_all: bool) -> None:
+    """Add ``train`` to ``drmpc``'s subparsers (its config options only if asked: torch)."""
+    tr = sub.add_parser(
+        "train",
+        help="train a model (DSAC) and write checkpoints, metrics and config to --out",
+        description="Train DR-MPC or a baseline. " + CONFIG_HELP,
+    )
+    tr.add_argument("--model", choices=MODELS, default="dr-mpc", help="model to train")
+    tr.add_argument("--steps", type=int, default=37_500, help="data steps (paper: 37,500)")
+    tr.add_argument("--seed", type=int, default=0, help="seed of the run")
+    tr.add_argument("--out", default=None, help="run folder (default runs/<model>-seed<seed>)")
+    tr.add_argument("--resume", default=None, metavar="DIR", help="continue the run in DIR")
+    tr.add_argument(
+        "--restart",
+        action="store_true",
+        help="with --resume DIR: start DIR's run over if it has no checkpoint yet",
+    )
+    tr.add_argument("--quiet", action="store_true", help="no progress bar")
+    tr.add_argument(
+        "--from-log",
+        nargs="+",
+        default=None,
+        metavar="FILE.mcap",
+        help="train offline on the transitions of these experience logs (no simulator)",
+    )
+    tr.add_argument(
+        "--updates",
+        type=int,
+        default=None,
+        help="with --from-log: gradient updates (default train.updates_per_step per transition)",
+    )
+    if with_train_options:
+        add_experiment_options(tr, show_all)
+    tr.set_defaults(func=cmd_train)

@@ -1,0 +1,1 @@
+"""The base layer: names, configuration I/O and file I/O that every other layer may import."""

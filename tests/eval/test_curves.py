@@ -179,7 +179,7 @@ def test_cvmm_check_pools_the_first_and_last_windows_into_the_papers_shares(tmp_
     assert checks["dr-mpc-ood"]["ci95"]["heuristic_raise_raise_first"] is None
     assert checks["dr-mpc-ood"]["mean"]["trigger_raise_first"] == pytest.approx(0.125)
     md = format_cvmm([row], checks)
-    assert "| DR-MPC w/ OOD | 12% ± 159% | 5% ± 64% | 100% | 0% | 2 |" in md
+    assert "| DR-MPC w/ OOD | 12% [0%, 100%] | 5% [0%, 69%] | 100% | 0% | 2 |" in md
 
 
 def test_reference_curve_matches_the_trainer_records_and_levels(tmp_path):

@@ -96,7 +96,7 @@ def test_cells_are_mean_and_confidence_interval_across_seeds(tmp_path):
     assert (row.runs, row.expected) == (2, 3)
     md = format_markdown([row])
     # n = 2: t(0.975, 1) * sd / sqrt(2) = 12.706 * 0.1
-    assert "| m | 0.60 ± 1.27 | 0.00 ± 0.00 | 0.40 ± 1.27 |" in md
+    assert "| m | 0.60 [0.00, 1.00] | 0.00 ± 0.00 | 0.40 [0.00, 1.00] |" in md
     assert "1.20 ± 0.00 | - | 2/3 |" in md  # no return in an old eval.json: "-"
 
 

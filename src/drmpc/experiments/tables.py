@@ -4,8 +4,10 @@ Reads ``grid.json`` and each run's ``eval.json`` (written by
 :func:`drmpc.experiments.grid.run_grid`) and writes, beside them, ``<name>.md`` (Markdown, the
 paper's columns), ``<name>.csv`` (the numbers), ``<name>.json`` (the full aggregates and the
 wall times) and ``<name>_curves.png``. A cell is ``mean ± half-width`` of the 95% confidence
-interval across training seeds (:func:`drmpc.eval.runner.aggregate`); with one seed, or for a
-deterministic baseline evaluated once, it is the value alone. Only complete runs (``final.pt``
+interval across training seeds (:func:`drmpc.eval.runner.aggregate`), or ``mean [low, high]``
+with the interval clipped to the metric's range where it leaves it (a rate's interval below 0
+or above 1); with one seed, or for a deterministic baseline evaluated once, it is the value
+alone. Each table has a legend of its metrics under it. Only complete runs (``final.pt``
 and an ``eval.json`` of the grid's evaluation) count, so tables of a half-finished grid are
 honest about their ``n``: a row shows how many seeds it averages, out of the grid's seeds
 when it has fewer, and a row without any complete run is left out of the table (and named
@@ -230,18 +232,101 @@ def _read_eval(folder: Path, wanted: dict[str, Any] | None = None) -> dict[str, 
     return data
 
 
-def format_cell(mean: float | None, ci: float | None, spec: str = ".2f") -> str:
+RATE = (0.0, 1.0)
+"""The range of a share: an outcome rate, a failed share, a CVMM share."""
+
+BOUNDS: dict[str, tuple[float | None, float | None]] = {
+    "sr": RATE,
+    "edr": RATE,
+    "shrr": RATE,
+    "scrr": RATE,
+    "atr": RATE,
+    "nnt": (0.0, None),
+    "disturbance": (0.0, None),
+    "deviation": (0.0, None),
+}
+"""The range of each table metric (``None``: unbounded on that side), to which a cell's
+interval is clipped; :func:`metric_bounds` adds the shares of the training tables."""
+
+LEGEND = (
+    "SR: success rate; EDR: end-deviation rate; SHRR: safety-human raise rate; SCRR: "
+    "safety-corridor raise rate; ATR: actuation termination rate (the shares of the evaluation "
+    "episodes that ended in each outcome; they sum to 1); NNT: normalised navigation time, "
+    "seconds per metre of path over the successful episodes (1.00: the whole path at 1 m/s); "
+    "Return: the reward summed over an evaluation episode, under the paper's reward; "
+    "↑ higher is better, ↓ lower is better; Runs: training seeds averaged (done/planned when "
+    "fewer than planned)."
+)
+"""The metric legend under the main table."""
+
+INTERVAL_NOTE = (
+    "A cell is the mean ± the half-width of the 95% confidence interval across training seeds "
+    "(Student's t; one seed: the value alone). Where that interval leaves the metric's range "
+    "(a rate below 0 or above 1), the cell gives the mean and the interval clipped to the "
+    "range instead, as in 0.02 [0.00, 0.06]."
+)
+"""How to read a cell, under the main table."""
+
+RETURN_LEGEND = (
+    "reward: the training reward summed over the first 5,000 and 10,000 data steps and over "
+    "the whole run; failed: the share of the training episodes (path traversals) that ended in "
+    "any outcome but success, over the first 10,000 steps and over all."
+)
+"""The legend under the training-return table."""
+
+CVMM_LEGEND = (
+    "of CVMM triggers: the share of the steps at which the CVMM check overrode the policy "
+    "where the policy's own action would have raised the safety-human check at the next step; "
+    "of heuristic raises: the share of the heuristic's own safety-human raises at which the "
+    "policy's action would have raised it too; first / last 10,000: the data steps of training "
+    "counted."
+)
+"""The legend under the CVMM-check table."""
+
+_CLIP_TOLERANCE = 1e-9
+
+
+def metric_bounds(key: str) -> tuple[float | None, float | None] | None:
+    """The range of a table column's metric, ``None`` when it is unbounded (a return)."""
+    if key in BOUNDS:
+        return BOUNDS[key]
+    if key.startswith(("failed_share", "trigger_raise", "heuristic_raise_raise")):
+        return RATE
+    return None
+
+
+def format_cell(
+    mean: float | None,
+    ci: float | None,
+    spec: str = ".2f",
+    bounds: tuple[float | None, float | None] | None = None,
+) -> str:
     """``mean ± ci``, the mean alone without an interval, ``-`` without a value.
+
+    When ``bounds`` is given and ``mean ± ci`` reaches outside it (a rate's interval below 0
+    or above 1), the cell is ``mean [low, high]`` with the interval clipped to the range
+    instead, so that no cell shows impossible values such as ``5% ± 14%``.
 
     Args:
         mean: the value.
         ci: the 95% half-width.
-        spec: format specification of both numbers.
+        spec: format specification of the numbers.
+        bounds: ``(low, high)`` range of the metric, ``None`` on an unbounded side.
     """
     if mean is None:
         return "-"
     if ci is None:
         return f"{mean:{spec}}"
+    low, high = mean - ci, mean + ci
+    lo, hi = bounds if bounds is not None else (None, None)
+    below = lo is not None and low < lo - _CLIP_TOLERANCE
+    above = hi is not None and high > hi + _CLIP_TOLERANCE
+    if below or above:
+        if lo is not None:
+            low = max(low, lo)
+        if hi is not None:
+            high = min(high, hi)
+        return f"{mean:{spec}} [{low:{spec}}, {high:{spec}}]"
     return f"{mean:{spec}} ± {ci:{spec}}"
 
 
@@ -257,7 +342,7 @@ def format_markdown(rows: Sequence[TableRow], title: str | None = None) -> str:
         s = row.summary
         cells = [
             format_cell(s.get(k) if s else None, s["ci95"].get(k) if s else None,
-                        CELL_SPECS.get(k, ".2f"))
+                        CELL_SPECS.get(k, ".2f"), metric_bounds(k))
             for k, _ in COLUMNS
         ]  # fmt: skip
         runs = str(row.runs) if row.runs == row.expected else f"{row.runs}/{row.expected}"
@@ -355,7 +440,9 @@ def _stats_table(
         if row.name not in stats:
             continue
         mean, ci = stats[row.name]["mean"], stats[row.name]["ci95"]
-        cells = [format_cell(mean.get(k), ci.get(k), spec) for k, _, spec in columns]
+        cells = [
+            format_cell(mean.get(k), ci.get(k), spec, metric_bounds(k)) for k, _, spec in columns
+        ]
         n = len(stats[row.name]["runs"])
         runs = str(n) if n == row.expected else f"{n}/{row.expected}"
         lines.append("| " + " | ".join([row.label, *cells, runs]) + " |")
@@ -371,6 +458,7 @@ def format_returns(rows: Sequence[TableRow], returns: dict[str, dict[str, Any]])
         rows,
         returns,
     )
+    lines += ["", RETURN_LEGEND]
     bad = [f"{run} ({why})" for r in returns.values() for run, why in r["unreadable"].items()]
     if bad:
         lines += ["", f"Left out, no training return from the log: {'; '.join(bad)}."]
@@ -435,6 +523,7 @@ def format_cvmm(rows: Sequence[TableRow], checks: dict[str, dict[str, Any]]) -> 
         rows,
         checks,
     )
+    lines += ["", CVMM_LEGEND]
     return "\n".join(lines) + "\n"
 
 
@@ -516,8 +605,9 @@ def write_tables(root: str | Path, name: str | None = None) -> TableFiles:
     steps = sorted({int(r["steps"]) for r in grid.get("runs", [])})
     notes = [
         "",
-        "Mean ± half-width of the 95% confidence interval across training seeds "
-        "(Student's t; one seed: the value alone).",
+        LEGEND,
+        "",
+        INTERVAL_NOTE,
         f"Runs of {', '.join(f'{s:,}' for s in steps) or '-'} steps, each evaluated on the same "
         f"{ev.get('episodes', '?')} episode{'' if ev.get('episodes') == 1 else 's'} of "
         f"`{ev.get('scenario', '?')}` "

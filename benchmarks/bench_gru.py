@@ -35,7 +35,8 @@ from collections.abc import Callable, Iterator
 
 import torch
 
-from drmpc.policy.networks import EnsembleGRU, _gru_plan
+from drmpc.policy.networks import EnsembleGRU
+from drmpc.policy.networks.inputs import _gru_plan
 
 HIDDEN, INPUT, STEPS, SEQUENCES, MEMBERS = 64, 2, 7, 1200, 2
 

@@ -11,14 +11,13 @@ from drmpc.policy.networks import (
     EnsembleGRU,
     NaiveDRLActor,
     ResidualDRLActor,
-    _EnsembleGRUFunction,
-    _gru_plan,
-    _SlotAttention,
-    _squashed_gaussian_log_prob,
     cat_inputs,
     obs_to_tensors,
     prepare_inputs,
 )
+from drmpc.policy.networks.actor import squashed_gaussian_log_prob
+from drmpc.policy.networks.inputs import _gru_plan
+from drmpc.policy.networks.kernels import _EnsembleGRUFunction, _SlotAttention
 from drmpc.rl.buffer import synthetic_observations
 from drmpc.sim.config import ObservationConfig, RobotConfig
 
@@ -303,7 +302,7 @@ def test_squashed_log_prob_matches_torch_distributions():
         [torch.distributions.TanhTransform()],
     )
     torch.testing.assert_close(
-        _squashed_gaussian_log_prob(mean, log_std, u), dist.log_prob(torch.tanh(u))
+        squashed_gaussian_log_prob(mean, log_std, u), dist.log_prob(torch.tanh(u))
     )
 
 

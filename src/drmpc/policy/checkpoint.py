@@ -37,7 +37,6 @@ if TYPE_CHECKING:
     from drmpc.sim.env import PathCrowdEnv
 
 
-
 STRUCTURAL_FIELDS = {
     "obs": ("history", "nodes_behind", "nodes_ahead", "max_humans", "mpc_actions"),
     "robot": ("v_min", "v_max", "w_max"),

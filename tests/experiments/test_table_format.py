@@ -95,3 +95,30 @@ def test_training_tables_carry_their_legend_and_clip_shares():
     }
     md = format_cvmm([row], checks)
     assert "| 12% [0%, 100%] |" in md and CVMM_LEGEND in md
+
+
+def test_screen_table_clips_rates_and_has_a_legend(tmp_path):
+    import json
+
+    from drmpc.experiments.screen import LEGEND as SCREEN_LEGEND
+    from drmpc.experiments.screen import write_screen
+
+    for seed, (sr, scrr) in enumerate(((0.9, 0.0), (0.7, 0.2), (0.95, 0.0))):
+        run = tmp_path / f"paper-seed{seed}"
+        run.mkdir()
+        pair = {"diff": 1.0}
+        ev = {"sr": sr, "shrr": 1 - sr - scrr, "scrr": scrr, "return": -10.0,
+              "paired": {"mpc": {"return": pair, "progress_rate": pair}}}  # fmt: skip
+        (run / "screen_eval.json").write_text(json.dumps(ev))
+        rec = {"step": 2000, "rollout/departs_from_mpc": 0.05 * seed, "policy/alpha_mean": 0.1,
+               "critic/overestimation": 1.0}  # fmt: skip
+        (run / "metrics.jsonl").write_text(json.dumps(rec) + "\n")
+    meta = {"model": "dr-mpc", "steps": 3000, "episodes": 60}
+    md = write_screen(tmp_path, ["paper"], [0, 1, 2], ["mpc"], meta)
+    row = next(line for line in md.splitlines() if line.startswith("| paper |"))
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    assert cells[4] == "0.07 [0.00, 0.35]"  # SCRR 0.067 ± 0.287, clipped at 0
+    assert cells[-3] == "0.05 [0.00, 0.17]"  # departs, a share
+    assert cells[2] == "0.85 [0.52, 1.00]"  # SR 0.85 ± 0.33, clipped at 1
+    assert cells[-2] == "0.10 ± 0.00"  # alpha: inside [0, 1], so mean ± half-width
+    assert SCREEN_LEGEND in md and "SR, SHRR, SCRR:" in SCREEN_LEGEND

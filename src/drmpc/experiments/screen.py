@@ -33,6 +33,7 @@ from drmpc.eval.runner import (
     run_episodes,
     summarise,
 )
+from drmpc.experiments.tables import RATE, format_cell
 from drmpc.rl.io import atomic_write_json, atomic_write_text, read_metrics
 
 EVAL_FILE = "screen_eval.json"
@@ -43,6 +44,18 @@ DIAGNOSTICS = (
     ("critic/overestimation", "Q - G"),
 )
 """Training metrics averaged over the run's windows after ``settle`` steps: key, header."""
+
+SHARE_DIAGNOSTICS = ("rollout/departs_from_mpc", "policy/alpha_mean")
+"""Diagnostics that lie in [0, 1], whose intervals are clipped to that range."""
+
+LEGEND = (
+    "SR, SHRR, SCRR: the success, safety-human raise and safety-corridor raise rates of the "
+    "evaluation episodes; Return: the reward summed over an evaluation episode; departs: the "
+    "share of training steps whose action departed from a_MPC; alpha: the actor's mean alpha; "
+    "Q - G: the critics' over-estimation, their mean Q minus the soft return the states "
+    "actually led to."
+)
+"""The metric legend under the screen's table."""
 
 
 @dataclass(frozen=True)
@@ -189,16 +202,17 @@ def screen_table(
             row[key] = mean_ci95([x for d in diags if (x := d[key]) is not None])
         table["variants"][v] = row
 
-        def cell(pair: tuple[float | None, float | None], spec: str = ".2f") -> str:
-            m, h = pair
-            return "-" if m is None else f"{m:{spec}}" + ("" if h is None else f" ± {h:{spec}}")
+        def cell(
+            pair: tuple[float | None, float | None], spec: str = ".2f", share: bool = False
+        ) -> str:
+            return format_cell(*pair, spec, RATE if share else None)
 
-        cells = [v, str(len(evals)), cell(row["sr"]), cell(row["shrr"]), cell(row["scrr"]),
-                 cell(row["return"], ".1f")]  # fmt: skip
+        cells = [v, str(len(evals)), cell(row["sr"], share=True), cell(row["shrr"], share=True),
+                 cell(row["scrr"], share=True), cell(row["return"], ".1f")]  # fmt: skip
         cells += [cell(row[f"return_vs_{b}"], ".1f") for b in baselines]
         if "mpc" in baselines:
             cells.append(cell(row["progress_vs_mpc"], ".3f"))
-        cells += [cell(row[k]) for k, _ in DIAGNOSTICS]
+        cells += [cell(row[k], share=k in SHARE_DIAGNOSTICS) for k, _ in DIAGNOSTICS]
         lines.append("| " + " | ".join(cells) + " |")
     md = "\n".join(lines) + "\n"
     return table, md
@@ -213,9 +227,11 @@ def write_screen(
     note = (
         f"\n{meta['model']} runs of {meta['steps']:,} steps; each final policy and each "
         f"reference policy on the same {meta['episodes']} episodes of `paper` (evaluation "
-        f"seed 0). Mean ± 95% interval across seeds; `Return - X` is the mean per-episode "
+        f"seed 0). Mean ± 95% interval across seeds (clipped to the range of a rate or share "
+        "where it leaves it, as in 0.02 [0.00, 0.06]); `Return - X` is the mean per-episode "
         "difference from X on the same episodes, `Progress - mpc` the path-advancement reward "
         f"per step against MPC's; training diagnostics are window means after step 1,000.\n"
+        f"\n{LEGEND}\n"
     )
     atomic_write_json(root / "screen.json", {**meta, **table})
     atomic_write_text(root / "screen.md", md + note)

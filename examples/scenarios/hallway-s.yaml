@@ -1,4 +1,4 @@
-# A hallway with an S-bend shared with six ORCA walkers (the design notes' example).
+# A hallway with an S-bend shared with six ORCA walkers (the example of docs/scenarios.md).
 # Load it with:  drmpc simulate --scenario examples/scenarios/hallway-s.yaml --policy mpc
 name: hallway-s
 path: [[0, 0], [4, 0], [6, 2], [10, 2]]   # polyline in metres, >= 2 points

@@ -67,8 +67,8 @@ _QP_OK = (
 class MPCConfig:
     """Path-tracking MPC parameters.
 
-    Sources: ``paper`` (DR-MPC, Han et al.), ``ref`` (the authors' code, via the project's
-    reference-facts notes) or ``here`` (chosen and tuned in this project, where neither gives
+    Sources: ``paper`` (DR-MPC, Han et al.), ``ref`` (the authors' code; listed in
+    docs/defaults.md) or ``here`` (chosen and tuned in this project, where neither gives
     a number; the reference code's cost weights are not recorded).
 
     Attributes:

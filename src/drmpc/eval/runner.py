@@ -1,4 +1,4 @@
-"""Seeded evaluation episodes and the outcome summary of design.md's JSON contract."""
+"""Seeded evaluation episodes and the outcome summary (docs/contracts.md §JSON output)."""
 
 from __future__ import annotations
 
@@ -220,7 +220,7 @@ def run_episodes(
 
 
 def summarise(records: Sequence[EpisodeRecord]) -> dict[str, Any]:
-    """Outcome rates, NNT, disturbance, deviation and return (design.md's JSON keys).
+    """Outcome rates, NNT, disturbance, deviation and return (docs/contracts.md §JSON output).
 
     The rates of the five outcomes (and ``timeout``, present only when an episode was
     truncated) sum to 1. ``nnt`` is ``None`` when no episode succeeded.
@@ -265,7 +265,7 @@ def summarise(records: Sequence[EpisodeRecord]) -> dict[str, Any]:
 
 
 def summarise_by_scenario(records: Sequence[EpisodeRecord]) -> dict[str, Any]:
-    """:func:`summarise` overall plus ``per_scenario`` (design.md's JSON object)."""
+    """:func:`summarise` overall plus ``per_scenario`` (the JSON object of docs/contracts.md)."""
     out = summarise(records)
     names = list(dict.fromkeys(r.scenario for r in records))
     out["per_scenario"] = {
@@ -317,8 +317,9 @@ def aggregate(summaries: dict[str, dict[str, Any]]) -> dict[str, Any]:
     standard error over the ``n`` policies (``None`` with a single policy).
 
     Returns:
-        design.md's keys holding the means (``episodes`` is the total), plus ``ci95`` with the
-        half-widths and ``policies`` with each policy's own summary.
+        the keys of docs/contracts.md §JSON output holding the means (``episodes`` is the
+        total), plus ``ci95`` with the half-widths and ``policies`` with each policy's own
+        summary.
     """
     n = len(summaries)
     out: dict[str, Any] = {"episodes": sum(s["episodes"] for s in summaries.values())}

@@ -1,8 +1,8 @@
 """Frozen configuration dataclasses for the policy networks.
 
-Sources: ``paper`` is Han et al., RA-L 2025 (shared/paper/dr-mpc.tex); ``ref`` is the authors'
-public implementation as recorded in shared/reference-facts.md; ``ours`` marks a choice this
-package makes where neither fixes a value.  Input sizes are never written here: they follow from
+Sources: ``paper`` is Han et al., RA-L 2025; ``ref`` is the authors' public implementation
+(docs/defaults.md lists every such default); ``ours`` marks a choice this package makes where
+neither fixes a value.  Input sizes are never written here: they follow from
 :class:`drmpc.sim.config.ObservationConfig` (see :func:`NetworkConfig.input_dims`).
 """
 

@@ -1,7 +1,8 @@
 """Scenarios: which paths the robot follows and which crowd shares them.
 
 A scenario is either one of the built-ins (the paper's four training paths, alone or cycled
-as ``paper``) or a YAML file following the contract in the project's design notes::
+as ``paper``) or a YAML file following the contract of docs/contracts.md (the full schema
+and every error: docs/scenarios.md)::
 
     name: hallway-s                     # optional (default: the file's stem)
     path: [[0, 0], [4, 0], [6, 2], [10, 2]]   # required: >= 2 points, metres

@@ -1,7 +1,7 @@
 """Frozen configuration dataclasses for the simulator components.
 
 Every default traces to the paper (``paper``) or, where the paper is silent, to the authors'
-reference implementation (``ref``), as recorded in the project's reference-facts notes.
+reference implementation (``ref``); docs/defaults.md lists every such default.
 """
 
 from __future__ import annotations

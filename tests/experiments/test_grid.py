@@ -614,7 +614,7 @@ def _files(folder):
 def test_runs_are_claimed_as_they_start_so_two_processes_share_a_grid(tmp_path):
     import contextlib
 
-    from drmpc.experiments.grid import _lock_run
+    from drmpc.experiments.grid.locks import _lock_run
 
     a, b, c = (RunSpec("base", "dr-mpc", seed, STEPS) for seed in (0, 1, 2))
     kw = {"workers": 0, "eval_episodes": 1, "base_overrides": FAST, "verbose": False}
@@ -644,7 +644,9 @@ def test_runs_are_claimed_as_they_start_so_two_processes_share_a_grid(tmp_path):
 def test_grid_json_waits_for_another_process_writing_it(tmp_path):
     import threading
 
-    from drmpc.experiments.grid import LOCK_FILE, _waiting_lock, _write_grid_json
+    from drmpc.experiments.grid import LOCK_FILE
+    from drmpc.experiments.grid.locks import _waiting_lock
+    from drmpc.experiments.grid.runner import _write_grid_json
 
     spec = RunSpec("base", "dr-mpc", 0, STEPS)
     meta = {"scenario": "paper", "episodes": 1, "seed": 0}
@@ -686,7 +688,7 @@ def test_a_run_another_process_is_working_on_is_left_alone_and_shown_running(tmp
     import contextlib
     import os
 
-    from drmpc.experiments.grid import _lock_run
+    from drmpc.experiments.grid.locks import _lock_run
 
     spec = RunSpec("base", "dr-mpc", 0, STEPS)
     path = tmp_path / "runs" / spec.run_id

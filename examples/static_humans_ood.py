@@ -27,6 +27,7 @@ import numpy as np
 
 from drmpc.eval.runner import run_episodes, summarise
 from drmpc.policy.checkpoint import CheckpointError, load_policy
+from drmpc.safety.shield import SafetyShield
 from drmpc.sim.env import PathCrowdEnv
 
 STATIC = Path(__file__).resolve().parent / "scenarios" / "line-up-static.yaml"
@@ -56,12 +57,12 @@ class _Recorder:
 def _run(ckpt: str, scenario: str, episodes: int, seed: int, ood: bool) -> dict[str, Any]:
     env = PathCrowdEnv(scenario)
     policy = load_policy(ckpt, env)
-    if policy.detector is None:
+    if policy.shield.detector is None:
         raise CheckpointError(f"{ckpt} is not a dr-mpc-ood checkpoint (no OOD detector)")
     humans = env.spec_scenario.humans
     statics = humans.static_array() if humans is not None else np.zeros((0, 2))
     if not ood:
-        policy.detector = None  # the actor alone: no OOD test, so no CVMM override
+        policy.shield = SafetyShield(None, None)  # the actor alone: no OOD test, no override
         records = run_episodes(env, policy, episodes, seed)
         return {"summary": summarise(records)}
     rec = _Recorder(policy, statics)

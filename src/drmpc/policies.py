@@ -14,7 +14,8 @@ import numpy as np
 
 from drmpc.eval.runner import Policy
 from drmpc.obs.builder import Observation
-from drmpc.safety.heuristic import HeuristicConfig, HeuristicPolicy
+from drmpc.safety.heuristic import HeuristicPolicy
+from drmpc.safety.shield import make_heuristic
 from drmpc.sim.env import PathCrowdEnv
 
 BUILTIN_POLICIES = ("mpc", "orca", "heuristic")
@@ -36,10 +37,7 @@ class MPCPolicy:
 def heuristic_policy_for(env: PathCrowdEnv) -> HeuristicPolicy:
     """The paper's heuristic policy with safety margins taken from ``env``'s own config."""
     c = env.config
-    cfg = HeuristicConfig.from_env(
-        c.robot, c.crowd, c.termination, env.spec_scenario.corridor_width
-    )
-    return HeuristicPolicy(cfg)
+    return make_heuristic(c.robot, c.crowd.radius, c.termination, env.spec_scenario.corridor_width)
 
 
 def make_policy(name: str, env: PathCrowdEnv, sample: bool = False) -> Policy:

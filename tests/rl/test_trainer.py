@@ -207,7 +207,7 @@ def test_cvmm_counts_ask_the_counterfactual_at_every_override(tmp_path, monkeypa
         p and h for p, h in zip(policy, heuristic, strict=True)
     )
     # The executed action is a backup of the heuristic, never the policy's own.
-    backups = trainer.heuristic.backup_actions
+    backups = trainer.shield.heuristic.backup_actions
     for (a, _), (b, _) in zip(asked[0::2], asked[1::2], strict=True):
         assert not np.allclose(a, b)
         assert np.isclose(backups, b, atol=1e-6).all(axis=1).any()

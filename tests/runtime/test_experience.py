@@ -19,7 +19,6 @@ from drmpc.rl.trainer import (
     ExperimentConfig,
     TrainConfig,
     choose_action,
-    make_heuristic,
     policy_payload,
 )
 from drmpc.runtime import Controller, ControllerConfig
@@ -28,6 +27,7 @@ from drmpc.runtime.experience_log import ExperienceLogWriter, load_transitions
 from drmpc.runtime.learning import RobotLearner
 from drmpc.runtime.streaming import PolicyWeights
 from drmpc.safety.ood import KNNOODDetector
+from drmpc.safety.shield import SafetyShield, make_heuristic
 from drmpc.sim.env import PathCrowdEnv
 from drmpc.sim.geometry import wrap_scalar
 
@@ -271,17 +271,23 @@ def test_exploration_is_the_trainers_choose_action(ood_checkpoint):
     ctrl = Controller(path, LINE, config=ControllerConfig(explore=True, explore_seed=5))
     ctrl.set_data_step(60, cfg.train.steps)
     ref = load_policy_checkpoint(path)
-    heuristic = make_heuristic(cfg.env, ctrl.corridor_width)
+    e = cfg.env
+    heuristic = make_heuristic(e.robot, e.crowd.radius, e.termination, ctrl.corridor_width)
+    shield = SafetyShield(ref.detector, heuristic)
     people = [(1, 1.2, 0.4), (2, 2.0, -0.3)]
     for k in range(10):
         gen = ctrl._checkpoint.agent.act_generator.get_state()
         cmd = ctrl.tick(DT * k, (0.2 * k, 0.0, 0.0), (0.8, 0.0), people)
         ref.agent.act_generator.set_state(gen)
-        action, decision, in_dist, over = choose_action(
-            ref.agent, ctrl.last_observation, 60, cfg.train.steps, ref.detector, heuristic
+        action, decision, out = choose_action(
+            ref.agent, ctrl.last_observation, 60, cfg.train.steps, shield
         )
         assert cmd.action == (float(action[0]), float(action[1])), k
-        assert (cmd.cell, cmd.ood, cmd.overridden) == (decision.cell, not in_dist, over)
+        assert (cmd.cell, cmd.ood, cmd.overridden) == (
+            decision.cell,
+            not out.in_distribution,
+            out.overridden,
+        )
         assert cmd.ood is not None  # the OOD + CVMM pipeline ran
 
 

@@ -27,8 +27,8 @@ import torch
 from drmpc.control.mpc import MPCConfig
 from drmpc.core.names import MODELS
 from drmpc.rl.io import CheckpointError, load_checkpoint
-from drmpc.safety.heuristic import HeuristicConfig, HeuristicPolicy
 from drmpc.safety.ood import KNNOODDetector, OODConfig
+from drmpc.safety.shield import SafetyShield, make_heuristic, threshold_progress
 from drmpc.sim.config import CrowdConfig, ObservationConfig, RobotConfig, TerminationConfig
 
 if TYPE_CHECKING:
@@ -56,8 +56,8 @@ class LearnedPolicy:
     Args:
         agent: the agent holding the loaded actor.
         kind: model kind.
-        detector: the OOD detector for ``dr-mpc-ood``, else ``None``.
-        heuristic: the heuristic safety policy used with the detector.
+        shield: the safety step (OOD detector and heuristic for ``dr-mpc-ood``; passes
+            every action through otherwise).
         name: display name (the checkpoint path).
         sample: act as in training instead (cell drawn from p, alpha and the candidates
             sampled, exploration noise at the checkpoint's step), for comparing the
@@ -70,16 +70,14 @@ class LearnedPolicy:
         self,
         agent: Agent,
         kind: str,
-        detector: KNNOODDetector | None,
-        heuristic: HeuristicPolicy | None,
+        shield: SafetyShield,
         name: str,
         sample: bool = False,
         step: int = 0,
     ):
         self.agent = agent
         self.kind = kind
-        self.detector = detector
-        self.heuristic = heuristic
+        self.shield = shield
         self.name = name
         self.sample = sample
         self.step = step
@@ -95,17 +93,13 @@ class LearnedPolicy:
     def act(self, obs: Observation, env: PathCrowdEnv | None = None) -> np.ndarray:
         """The deterministic action (through the safety pipeline for ``dr-mpc-ood``)."""
         d = self.agent.act(obs, explore=self.sample, step=self.step)
-        action = d.action
         info: dict[str, Any] = {"cell": d.cell, **d.metrics}
-        if self.detector is not None and self.heuristic is not None and d.embedding is not None:
-            in_dist = bool(self.detector.is_in_distribution(d.embedding[None], 1.0)[0])
-            overridden = False
-            if not in_dist:
-                a_mpc = np.asarray(obs["mpc_actions"][0], dtype=np.float64)
-                action, overridden = self.heuristic.safety_filter(obs, action, a_mpc)
-            info.update(in_distribution=in_dist, overridden=overridden)
+        # The threshold at its end-of-training scale: the policy is deployed, not trained.
+        out = self.shield.step(obs, d.action, d.embedding, threshold_progress(0, None))
+        if out.in_distribution is not None:
+            info.update(in_distribution=out.in_distribution, overridden=out.overridden)
         self.last_decision = info
-        return np.asarray(action, dtype=np.float64)
+        return out.action
 
 
 @dataclass
@@ -311,11 +305,8 @@ def load_policy(
     heuristic = None
     if ckpt.detector is not None:
         c = env.config
-        heuristic = HeuristicPolicy(
-            HeuristicConfig.from_env(
-                c.robot, c.crowd, c.termination, env.spec_scenario.corridor_width
-            )
+        heuristic = make_heuristic(
+            c.robot, c.crowd.radius, c.termination, env.spec_scenario.corridor_width
         )
-    return LearnedPolicy(
-        ckpt.agent, ckpt.kind, ckpt.detector, heuristic, str(path), sample=sample, step=ckpt.step
-    )
+    shield = SafetyShield(ckpt.detector, heuristic)
+    return LearnedPolicy(ckpt.agent, ckpt.kind, shield, str(path), sample=sample, step=ckpt.step)

@@ -53,8 +53,8 @@ from drmpc.rl.trainer import (
     ExperimentConfig,
     Rolling,
     choose_action,
+    env_shield,
     learn,
-    make_heuristic,
     policy_payload,
     refit_ood,
     stored_action,
@@ -492,7 +492,7 @@ class SimActor:
             torch.manual_seed(self.seed)
             agent = make_agent(w.model, cfg.agent, cfg.env, env, self.device)
             detector = KNNOODDetector(cfg.ood) if w.model == "dr-mpc-ood" else None
-            heuristic = make_heuristic(cfg.env, env.spec_scenario.corridor_width)
+            shield = env_shield(detector, env)
             self.agent = agent
             version = self._swap(agent, detector, w)
             self.initial_actor = agent.policy_state_dict()
@@ -501,14 +501,8 @@ class SimActor:
                 new = link.poll()
                 if new is not None and new.version > version:
                     version, swaps = self._swap(agent, detector, new), swaps + 1
-                action, decision, in_dist, overridden = choose_action(
-                    agent,
-                    obs,
-                    step,
-                    cfg.train.steps,
-                    detector,
-                    heuristic if detector is not None else None,
-                )
+                action, decision, out = choose_action(agent, obs, step, cfg.train.steps, shield)
+                in_dist, overridden = out.in_distribution, out.overridden
                 next_obs, reward, terminated, truncated, info = env.step(action)
                 executed = info["executed_action"]
                 extra = {f"reward/{k}": float(info[f"reward/{k}"]) for k in REWARD_TERMS}

@@ -42,8 +42,8 @@ from drmpc.rl.io import (
 )
 from drmpc.rl.provenance import machine_changes, machine_info
 from drmpc.rl.rolling import CVMM_COUNTS, DEPART_TOLERANCE, Rolling
-from drmpc.safety.heuristic import HeuristicConfig, HeuristicPolicy
 from drmpc.safety.ood import KNNOODDetector, OODConfig
+from drmpc.safety.shield import SafetyShield, ShieldOutcome, make_heuristic, threshold_progress
 from drmpc.sim.env import OUTCOMES, EnvConfig, PathCrowdEnv
 from drmpc.sim.rewards import REWARD_TERMS
 from drmpc.sim.snapshot import restore, snapshot
@@ -142,50 +142,40 @@ EARLY_LOG_STEPS = (10, 50, 100)
 shows its pace and first rewards within seconds."""
 
 
-def make_heuristic(env_config: EnvConfig, corridor_width: float) -> HeuristicPolicy:
-    """The CVMM heuristic of the OOD pipeline for an environment configuration."""
-    ec = env_config
-    return HeuristicPolicy(
-        HeuristicConfig.from_env(ec.robot, ec.crowd, ec.termination, corridor_width)
-    )
+def env_shield(detector: KNNOODDetector | None, env: PathCrowdEnv) -> SafetyShield:
+    """The safety step for ``env``: ``detector`` (``dr-mpc-ood``) with a matching heuristic."""
+    c = env.config
+    heuristic = None
+    if detector is not None:
+        heuristic = make_heuristic(
+            c.robot, c.crowd.radius, c.termination, env.spec_scenario.corridor_width
+        )
+    return SafetyShield(detector, heuristic)
 
 
 def choose_action(
-    agent: Agent,
-    obs: Observation,
-    step: int,
-    total_steps: int,
-    detector: KNNOODDetector | None,
-    heuristic: HeuristicPolicy | None,
-) -> tuple[np.ndarray, Decision, bool | None, bool]:
-    """The exploring action of one data step, through the OOD + CVMM pipeline if enabled.
+    agent: Agent, obs: Observation, step: int, total_steps: int, shield: SafetyShield
+) -> tuple[np.ndarray, Decision, ShieldOutcome]:
+    """The exploring action of one data step, through the safety step (``dr-mpc-ood``).
 
     Args:
         agent: the acting agent.
         obs: the current state.
         step: the data step (sets the exploration schedule and the OOD threshold's progress).
         total_steps: data steps of the whole run (the threshold schedule's length).
-        detector: the OOD detector (``dr-mpc-ood``), else ``None``.
-        heuristic: the CVMM heuristic used with the detector.
+        shield: the safety step; without a detector it passes every action through.
 
     Returns:
-        ``(action, decision, in_distribution, overridden)``; ``in_distribution`` is ``None``
-        without a detector.
+        ``(action, decision, outcome)``: the action to execute, the agent's decision and the
+        safety step's outcome (``in_distribution`` is ``None`` without a detector).
     """
     decision = agent.act(obs, explore=True, step=step)
-    action = decision.action
-    in_dist: bool | None = None
-    overridden = False
-    if detector is not None:
-        assert heuristic is not None
-        progress = step / max(total_steps - 1, 1)
-        emb = decision.embedding
-        assert emb is not None, "the dr-mpc-ood agent must return its fused embedding"
-        in_dist = bool(detector.is_in_distribution(emb[None], progress)[0])
-        if not in_dist:
-            a_mpc = np.asarray(obs["mpc_actions"][0], dtype=np.float64)
-            action, overridden = heuristic.safety_filter(obs, action, a_mpc)
-    return np.asarray(action, dtype=np.float64), decision, in_dist, overridden
+    if shield.active:
+        assert decision.embedding is not None, "the dr-mpc-ood agent must return its embedding"
+    outcome = shield.step(
+        obs, decision.action, decision.embedding, threshold_progress(step, total_steps)
+    )
+    return outcome.action, decision, outcome
 
 
 def stored_action(
@@ -305,7 +295,7 @@ class Trainer:
         self.buffer = ReplayBuffer(cfg.env.obs, t.buffer_capacity)
         self.use_ood = t.model == "dr-mpc-ood"
         self.detector = KNNOODDetector(cfg.ood) if self.use_ood else None
-        self.heuristic = make_heuristic(cfg.env, self.env.spec_scenario.corridor_width)
+        self.shield = env_shield(self.detector, self.env)
         self.rolling = Rolling(t.window)
         self.learner_sums: dict[str, float] = {}
         self.learner_count = 0
@@ -376,18 +366,14 @@ class Trainer:
 
     def _choose(self, step: int) -> tuple[np.ndarray, Decision, bool | None]:
         """The step's action and decision, and whether CVMM overrode it (``None``: no OOD)."""
-        action, decision, in_dist, overridden = choose_action(
-            self.agent,
-            self.obs,
-            step,
-            self.cfg.train.steps,
-            self.detector,
-            self.heuristic if self.use_ood else None,
+        action, decision, out = choose_action(
+            self.agent, self.obs, step, self.cfg.train.steps, self.shield
         )
-        if in_dist is not None:
-            self.rolling.in_dist.append(float(in_dist))
-            self.rolling.overridden.append(float(overridden))
-        return action, decision, overridden if in_dist is not None else None
+        if out.in_distribution is None:
+            return action, decision, None
+        self.rolling.in_dist.append(float(out.in_distribution))
+        self.rolling.overridden.append(float(out.overridden))
+        return action, decision, out.overridden
 
     def _count_cvmm(self, overridden: bool, decision: Decision, executed: np.ndarray) -> None:
         """After an OOD step: the counterfactual answers of :data:`CVMM_COUNTS`."""

@@ -114,8 +114,9 @@ from drmpc.obs.builder import Observation, ObservationBuilder
 from drmpc.policy.checkpoint import CheckpointPolicy, apply_policy_weights, load_policy_checkpoint
 from drmpc.rl.io import CheckpointError
 from drmpc.runtime.experience import Tick
-from drmpc.safety.heuristic import HeuristicConfig, HeuristicPolicy
+from drmpc.safety.heuristic import HeuristicPolicy
 from drmpc.safety.ood import KNNOODDetector
+from drmpc.safety.shield import SafetyShield, make_heuristic, threshold_progress
 from drmpc.scenario.path import Localisation, Path
 from drmpc.sim.config import CrowdConfig, ObservationConfig, RobotConfig, TerminationConfig
 
@@ -762,13 +763,8 @@ class Controller:
         )
         if not needs:
             return None
-        cfg = HeuristicConfig.from_env(
-            self._cfg.robot,
-            CrowdConfig(radius=self._cfg.human_radius),
-            self._cfg.termination,
-            self._corridor_width,
-        )
-        return HeuristicPolicy(cfg)
+        c = self._cfg
+        return make_heuristic(c.robot, c.human_radius, c.termination, self._corridor_width)
 
     def _stop(
         self, mode: str, t: float, t0: float, gap: float | None, loc: Localisation | None = None
@@ -908,8 +904,9 @@ class Controller:
         assert ck is not None
         import torch  # already loaded with the checkpoint
 
-        # The trainer's choose_action, restated: runtime/ must not import the trainer (it
-        # imports the simulator). tests/runtime/test_experience.py checks they agree.
+        # As the trainer's choose_action (runtime/ must not import the trainer, which imports
+        # the simulator): the agent's action through the one safety step.
+        # tests/runtime/test_experience.py checks they agree.
         explore = self.config.explore
         step = self.data_step if explore else 0
         # inference_mode skips autograd's version bookkeeping as well: about 15% of the
@@ -921,16 +918,15 @@ class Controller:
             record["cell"] = int(d.cell)
             record["alpha"] = float(d.metrics["alpha_chosen"])
         overridden = False
-        if ck.detector is not None and self._heuristic is not None and d.embedding is not None:
+        if ck.detector is not None:
             # Deterministic: the threshold at its end-of-training scale, as LearnedPolicy
             # uses; exploring: the trainer's schedule at this data step.
-            progress = 1.0
-            if explore and self.total_steps is not None:
-                progress = step / max(self.total_steps - 1, 1)
-            in_dist = bool(ck.detector.is_in_distribution(d.embedding[None], progress)[0])
-            if not in_dist:
-                action, overridden = self._heuristic.safety_filter(obs, action, a_mpc)
-            record["ood"] = not in_dist
+            progress = threshold_progress(step, self.total_steps if explore else None)
+            out = SafetyShield(ck.detector, self._heuristic).step(
+                obs, action, d.embedding, progress, a_mpc
+            )
+            action, overridden = out.action, out.overridden
+            record["ood"] = not out.in_distribution
             record["overridden"] = overridden
         if not (overridden or ck.agent.is_drmpc):
             la = np.asarray(d.learner_action, dtype=np.float64)

@@ -9,7 +9,8 @@ from drmpc.policies import make_policy
 from drmpc.rl.io import CheckpointError
 from drmpc.rl.trainer import ExperimentConfig, TrainConfig, Trainer
 from drmpc.runtime import Command, Controller, ControllerConfig
-from drmpc.runtime.controller import MODES, load_checkpoint_policy
+from drmpc.runtime.command import MODES
+from drmpc.runtime.controller import load_checkpoint_policy
 from drmpc.scenario.path import Path
 from drmpc.sim.config import ObservationConfig, RobotConfig
 from drmpc.sim.env import PathCrowdEnv

@@ -24,7 +24,8 @@ from dataclasses import dataclass  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from drmpc.control.mpc import MPCConfig, MPCTracker  # noqa: E402
+from drmpc.control.mpc import MPCTracker  # noqa: E402
+from drmpc.control.mpc_config import MPCConfig  # noqa: E402
 from drmpc.scenario.path import Path  # noqa: E402
 from drmpc.sim.config import RobotConfig  # noqa: E402
 from drmpc.sim.geometry import unicycle_arc, wrap_scalar  # noqa: E402

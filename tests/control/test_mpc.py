@@ -8,7 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from drmpc.control.mpc import MPCConfig, MPCResult, MPCTracker
+from drmpc.control.mpc import MPCTracker
+from drmpc.control.mpc_config import MPCConfig, MPCResult
 from drmpc.scenario.path import Path
 from drmpc.sim.config import RobotConfig
 from drmpc.sim.geometry import unicycle_arc, wrap_scalar

@@ -18,10 +18,9 @@ from drmpc.rl.buffer import observation_shapes, synthetic_observations
 from drmpc.rl.io import CheckpointError, read_metrics, save_checkpoint
 from drmpc.rl.trainer import ExperimentConfig, TrainConfig, policy_payload
 from drmpc.runtime import Controller
-from drmpc.runtime.streaming import (
+from drmpc.runtime.streaming import RobotLink, StreamConfig, endpoints
+from drmpc.runtime.wire import (
     PolicyWeights,
-    RobotLink,
-    StreamConfig,
     StreamError,
     Transition,
     decode_robot_message,
@@ -30,7 +29,6 @@ from drmpc.runtime.streaming import (
     encode_control,
     encode_transition,
     encode_weights,
-    endpoints,
 )
 from drmpc.safety.ood import KNNOODDetector
 from drmpc.sim.config import ObservationConfig

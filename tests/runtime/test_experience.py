@@ -25,7 +25,7 @@ from drmpc.runtime import Controller, ControllerConfig
 from drmpc.runtime.experience import ExperienceConfig, TransitionBuilder
 from drmpc.runtime.experience_log import ExperienceLogWriter, load_transitions
 from drmpc.runtime.learning import RobotLearner
-from drmpc.runtime.streaming import PolicyWeights
+from drmpc.runtime.wire import PolicyWeights
 from drmpc.safety.ood import KNNOODDetector
 from drmpc.safety.shield import SafetyShield, make_heuristic
 from drmpc.sim.env import PathCrowdEnv

@@ -24,7 +24,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import torch
 
-from drmpc.control.mpc import MPCConfig
+from drmpc.control.mpc_config import MPCConfig
 from drmpc.core.names import MODELS
 from drmpc.rl.io import CheckpointError, load_checkpoint
 from drmpc.safety.ood import KNNOODDetector, OODConfig

@@ -60,15 +60,13 @@ from drmpc.rl.trainer import (
     stored_action,
     validate,
 )
-from drmpc.runtime.streaming import (
+from drmpc.runtime.streaming import RobotLink, StreamConfig, endpoints
+from drmpc.runtime.wire import (
     PolicyWeights,
-    RobotLink,
-    StreamConfig,
     StreamError,
     Transition,
     decode_robot_message,
     encode_weights,
-    endpoints,
 )
 from drmpc.safety.ood import KNNOODDetector
 from drmpc.sim.env import PathCrowdEnv

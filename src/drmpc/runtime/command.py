@@ -6,7 +6,7 @@ import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
-from drmpc.control.mpc import MPCConfig
+from drmpc.control.mpc_config import MPCConfig
 from drmpc.sim.config import ObservationConfig, RobotConfig, TerminationConfig
 
 if TYPE_CHECKING:

@@ -47,7 +47,7 @@ from drmpc.scenario.path import Localisation, Path
 from drmpc.sim.config import ObservationConfig, RobotConfig, TerminationConfig
 
 if TYPE_CHECKING:
-    from drmpc.runtime.streaming import PolicyWeights
+    from drmpc.runtime.wire import PolicyWeights
 from drmpc.runtime.command import BUILTIN_POLICIES, Command, ControllerConfig
 from drmpc.runtime.controller_inputs import (
     _finite_scalar,

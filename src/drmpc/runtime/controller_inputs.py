@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from drmpc.control.mpc import MPCConfig
+from drmpc.control.mpc_config import MPCConfig
 from drmpc.policy.checkpoint import CheckpointPolicy, load_policy_checkpoint
 from drmpc.rl.io import CheckpointError
 from drmpc.runtime.command import _MAX_ID, _SIM_ONLY_FIELDS, ControllerConfig

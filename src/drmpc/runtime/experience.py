@@ -213,7 +213,7 @@ class Experience:
 
     def to_transition(self) -> Any:
         """The :class:`~drmpc.runtime.streaming.Transition` to send (imports torch and zmq)."""
-        from drmpc.runtime.streaming import Transition
+        from drmpc.runtime.wire import Transition
 
         return Transition(
             obs=self.obs,

@@ -55,7 +55,7 @@ from drmpc.runtime.experience import Experience, ExperienceConfig, TransitionBui
 
 if TYPE_CHECKING:
     from drmpc.runtime.experience_log import ExperienceLogWriter
-    from drmpc.runtime.streaming import PolicyWeights
+    from drmpc.runtime.wire import PolicyWeights
 
 __all__ = ["LearnerTick", "RobotLearner"]
 

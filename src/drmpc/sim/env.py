@@ -19,7 +19,8 @@ import numpy as np
 from gymnasium import spaces
 from numpy.typing import NDArray
 
-from drmpc.control.mpc import MPCConfig, MPCResult, MPCTracker
+from drmpc.control.mpc import MPCTracker
+from drmpc.control.mpc_config import MPCConfig, MPCResult
 from drmpc.obs.builder import Observation, ObservationBuilder, observation_space
 from drmpc.scenario.path import Localisation, Path
 from drmpc.scenario.spec import ScenarioSpec, load_scenario

@@ -35,9 +35,10 @@ class MPCPolicy:
 
 
 def heuristic_policy_for(env: PathCrowdEnv) -> HeuristicPolicy:
-    """The paper's heuristic policy with safety margins taken from ``env``'s own config."""
+    """The heuristic policy with safety margins and rule taken from ``env``'s own config."""
     c = env.config
-    return make_heuristic(c.robot, c.crowd.radius, c.termination, env.spec_scenario.corridor_width)
+    width = env.spec_scenario.corridor_width
+    return make_heuristic(c.robot, c.crowd.radius, c.termination, width, c.heuristic)
 
 
 def make_policy(name: str, env: PathCrowdEnv, sample: bool = False) -> Policy:

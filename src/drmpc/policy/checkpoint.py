@@ -85,7 +85,11 @@ class LearnedPolicy:
         self.last_decision: dict[str, Any] = {}
 
     def reset(self) -> None:
-        """The actor is memoryless; when sampling, reseed its noise for the next episode."""
+        """Forget the heuristic's committed side; when sampling, reseed the actor's noise.
+
+        The actor is memoryless.
+        """
+        self.shield.reset()
         if self.sample:
             self.agent.act_generator.manual_seed(self._episodes)
             self._episodes += 1
@@ -306,7 +310,7 @@ def load_policy(
     if ckpt.detector is not None:
         c = env.config
         heuristic = make_heuristic(
-            c.robot, c.crowd.radius, c.termination, env.spec_scenario.corridor_width
+            c.robot, c.crowd.radius, c.termination, env.spec_scenario.corridor_width, c.heuristic
         )
     shield = SafetyShield(ckpt.detector, heuristic)
     return LearnedPolicy(ckpt.agent, ckpt.kind, shield, str(path), sample=sample, step=ckpt.step)

@@ -148,7 +148,7 @@ def env_shield(detector: KNNOODDetector | None, env: PathCrowdEnv) -> SafetyShie
     heuristic = None
     if detector is not None:
         heuristic = make_heuristic(
-            c.robot, c.crowd.radius, c.termination, env.spec_scenario.corridor_width
+            c.robot, c.crowd.radius, c.termination, env.spec_scenario.corridor_width, c.heuristic
         )
     return SafetyShield(detector, heuristic)
 

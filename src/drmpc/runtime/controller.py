@@ -516,8 +516,8 @@ class Controller:
             return a_mpc
         if self.policy_name == "heuristic":
             assert self._heuristic is not None
-            action, overridden = self._heuristic.safety_filter(obs, a_mpc, a_mpc)
-            record["overridden"] = overridden
+            action = self._heuristic.act(obs)
+            record["overridden"] = self._heuristic.last_decision["overridden"]
             return action
         ck = self._checkpoint
         assert ck is not None

@@ -8,6 +8,10 @@ robot to collision-free states that still advance along the path.
 The paper's ``heuristic`` baseline is the same filter applied to a_MPC itself: follow the MPC
 while it is CVMM-safe, otherwise take the heuristic's choice (:func:`heuristic_action`).
 
+Two rules (:attr:`HeuristicConfig.rule`): ``nearest`` is the paper's, as above; ``commit``
+(the default) is the same wherever nothing blocks the path, and around people standing on
+it steers toward a side-committed detour instead of a_MPC (:mod:`drmpc.safety.detour`).
+
 Differences from the reference implementation (documented, not copied): the reference picks
 the fastest safe action and, among those, the turn rate closest to the *proposed* action, and
 picks a random backup when none is safe; here the choice follows the paper (closest to a_MPC)
@@ -24,6 +28,14 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from drmpc.safety.cvmm import CVMMConfig, CVMMResult, cvmm_evaluate
+from drmpc.safety.detour import (
+    RULES,
+    DetourConfig,
+    DetourMemory,
+    DetourPlan,
+    HeuristicOptions,
+    plan_detour,
+)
 from drmpc.sim.config import CrowdConfig, RobotConfig, TerminationConfig
 
 FloatArray = NDArray[np.float64]
@@ -66,6 +78,10 @@ class HeuristicConfig:
         human_radius: human radius in metres (ref: 0.3).
         corridor_half_width: corridor half width in metres (ref: 1.6, corridor 3.2 m).
         dt: step length in seconds (paper: 0.25).
+        rule: ``commit`` or ``nearest`` (see :class:`~drmpc.safety.detour.HeuristicOptions`,
+            which documents the default).
+        detour: the ``commit`` rule's parameters.
+        w_max: the robot's largest turn rate in rad/s, for the detour (paper: 1).
 
     """
 
@@ -75,10 +91,15 @@ class HeuristicConfig:
     human_radius: float = CrowdConfig().radius
     corridor_half_width: float = 1.6
     dt: float = RobotConfig().dt
+    rule: str = HeuristicOptions().rule
+    detour: DetourConfig = field(default_factory=DetourConfig)
+    w_max: float = RobotConfig().w_max
 
     def __post_init__(self) -> None:
         if len(self.backup_actions) == 0:
             raise ValueError("backup_actions must not be empty")
+        if self.rule not in RULES:
+            raise ValueError(f"heuristic.rule must be one of {', '.join(RULES)}, got {self.rule!r}")
 
     @classmethod
     def from_env(
@@ -87,24 +108,30 @@ class HeuristicConfig:
         crowd: CrowdConfig,
         termination: TerminationConfig,
         corridor_width: float,
+        options: HeuristicOptions | None = None,
         **overrides: Any,
     ) -> HeuristicConfig:
         """Build the config from the environment's own configs, so the check matches it.
 
         Args:
-            robot: robot radius and step length.
+            robot: robot radius, step length and turn-rate limit.
             crowd: human radius.
             termination: raise margins for the CVMM check.
             corridor_width: the scenario's full corridor width in metres.
+            options: the rule and its parameters (default :class:`HeuristicOptions`).
             **overrides: other :class:`HeuristicConfig` fields (e.g. ``backup_actions``).
 
         """
+        opts = options if options is not None else HeuristicOptions()
         kwargs: dict[str, Any] = {
             "cvmm": CVMMConfig.from_termination(termination),
             "robot_radius": robot.radius,
             "human_radius": crowd.radius,
             "corridor_half_width": 0.5 * corridor_width,
             "dt": robot.dt,
+            "rule": opts.rule,
+            "detour": opts.detour,
+            "w_max": robot.w_max,
         }
         kwargs.update(overrides)
         return cls(**kwargs)
@@ -131,10 +158,12 @@ class HeuristicInfo:
 
 
 class HeuristicPolicy:
-    """CVMM-checked backup actions closest to a_MPC (paper Section V).
+    """CVMM-checked backup actions closest to a_MPC (paper Section V), or to a detour.
 
-    Also satisfies the ``Policy`` protocol of ``drmpc.policies`` as the paper's ``heuristic``
-    baseline (:meth:`act`).
+    Under ``config.rule == "commit"`` the policy keeps one piece of state, the side it
+    committed to for the people standing on the path (:attr:`memory`; :meth:`reset` clears
+    it); under ``nearest`` it is stateless. Also satisfies the ``Policy`` protocol of
+    ``drmpc.policies`` as the paper's ``heuristic`` baseline (:meth:`act`).
 
     Args:
         config: backup set, CVMM parameters and geometry (defaults: :class:`HeuristicConfig`).
@@ -146,11 +175,33 @@ class HeuristicPolicy:
     def __init__(self, config: HeuristicConfig | None = None) -> None:
         self.config = config if config is not None else HeuristicConfig()
         self.backup_actions: FloatArray = np.asarray(self.config.backup_actions, np.float64)
-        #: ``{"overridden": bool}`` of the last :meth:`act` (what videos mark).
+        #: ``{"overridden": bool, "detour": bool}`` of the last :meth:`act` (videos mark it).
         self.last_decision: dict[str, bool] = {}
+        #: The ``commit`` rule's side for the group being passed (empty under ``nearest``).
+        self.memory = DetourMemory()
+        #: The ``commit`` rule's plan at the last call, ``None`` when nothing blocked.
+        self.last_plan: DetourPlan | None = None
 
     def reset(self) -> None:
-        """Nothing to reset: the policy is stateless."""
+        """Forget the side committed to (the ``commit`` rule's only state)."""
+        self.memory.clear()
+        self.last_plan = None
+
+    def plan(self, obs: dict[str, np.ndarray]) -> DetourPlan | None:
+        """The ``commit`` rule's detour in ``obs`` (``None``: nothing blocks, or ``nearest``).
+
+        Updates the side kept between calls (:attr:`memory`).
+        """
+        c = self.config
+        if c.rule != "commit":
+            self.last_plan = None
+            return None
+        threshold = c.robot_radius + c.human_radius + c.cvmm.human_raise_distance
+        limit = c.corridor_half_width - c.cvmm.corridor_raise_margin - c.detour.corridor_margin
+        self.last_plan = plan_detour(
+            obs, self.memory, c.detour, threshold + c.detour.pass_margin, limit, c.w_max, c.dt
+        )
+        return self.last_plan
 
     def _evaluate(self, obs: dict[str, np.ndarray], actions: FloatArray) -> CVMMResult:
         c = self.config
@@ -205,11 +256,13 @@ class HeuristicPolicy:
     def safety_filter(
         self, obs: dict[str, np.ndarray], proposed_action: ArrayLike, a_mpc: ArrayLike
     ) -> tuple[FloatArray, bool]:
-        """Keep a CVMM-safe proposed action, otherwise override it with :meth:`select`.
+        """Keep a CVMM-safe proposed action, otherwise override it.
 
         The proposed action and the backups are checked in one vectorised CVMM call. Once
         the proposed action fails, a backup is always executed, the no-safe-action fallback
-        of :meth:`select` included.
+        of :meth:`select` included. Under the ``commit`` rule with people standing on the
+        path (:meth:`plan`), the override is the detour action when it is CVMM-safe, else
+        the CVMM-safe backup closest to the detour action instead of a_MPC.
 
         Args:
             obs: one observation.
@@ -222,21 +275,39 @@ class HeuristicPolicy:
 
         """
         proposed = np.asarray(proposed_action, np.float64).reshape(2)
-        result = self._evaluate(obs, np.vstack((proposed, self.backup_actions)))
+        detour = self.plan(obs)
+        return self._filter(obs, proposed, a_mpc, detour)
+
+    def _filter(
+        self,
+        obs: dict[str, np.ndarray],
+        proposed: FloatArray,
+        a_mpc: ArrayLike,
+        detour: DetourPlan | None,
+    ) -> tuple[FloatArray, bool]:
+        extra = () if detour is None else (detour.action,)
+        result = self._evaluate(obs, np.vstack((proposed, *extra, self.backup_actions)))
         if result.safe[0]:
             return proposed.copy(), False
+        if detour is not None and result.safe[1]:
+            return detour.action.copy(), True
+        k = 1 + len(extra)
         backups = CVMMResult(
-            safe=result.safe[1:],
-            human_safe=result.human_safe[1:],
-            corridor_safe=result.corridor_safe[1:],
-            min_human_distance=result.min_human_distance[1:],
-            path_deviation=result.path_deviation[1:],
+            safe=result.safe[k:],
+            human_safe=result.human_safe[k:],
+            corridor_safe=result.corridor_safe[k:],
+            min_human_distance=result.min_human_distance[k:],
+            path_deviation=result.path_deviation[k:],
         )
-        index, _ = self._choose(backups, np.asarray(a_mpc, np.float64).reshape(2))
+        target = detour.action if detour is not None else np.asarray(a_mpc, np.float64)
+        index, _ = self._choose(backups, target.reshape(2))
         return self.backup_actions[index].copy(), True
 
     def act(self, obs: dict[str, np.ndarray], env: object = None) -> FloatArray:
         """Act as the paper's heuristic policy: a_MPC (``obs['mpc_actions'][0]``) if CVMM-safe.
+
+        Under the ``commit`` rule with people standing on the path the detour action takes
+        a_MPC's place (executed if CVMM-safe, else the safe backup closest to it).
 
         Args:
             obs: one observation.
@@ -247,8 +318,10 @@ class HeuristicPolicy:
 
         """
         a_mpc = np.asarray(obs["mpc_actions"], np.float64)[0]
-        action, overridden = self.safety_filter(obs, a_mpc, a_mpc)
-        self.last_decision = {"overridden": overridden}
+        detour = self.plan(obs)
+        proposed = a_mpc if detour is None else detour.action
+        action, overridden = self._filter(obs, proposed, a_mpc, detour)
+        self.last_decision = {"overridden": overridden, "detour": detour is not None}
         return action
 
 
@@ -274,10 +347,11 @@ def safety_filter(
     Returns:
         ``(executed_action (2,), overridden)``.
 
+    This functional form keeps no side between calls (each call plans afresh).
     """
-    return _policy(config if config is not None else HeuristicConfig()).safety_filter(
-        obs, proposed_action, a_mpc
-    )
+    policy = _policy(config if config is not None else HeuristicConfig())
+    policy.reset()
+    return policy.safety_filter(obs, proposed_action, a_mpc)
 
 
 def heuristic_action(
@@ -292,5 +366,8 @@ def heuristic_action(
     Returns:
         ``(2,)`` the action.
 
+    This functional form keeps no side between calls (each call plans afresh).
     """
-    return _policy(config if config is not None else HeuristicConfig()).act(obs)
+    policy = _policy(config if config is not None else HeuristicConfig())
+    policy.reset()
+    return policy.act(obs)

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from drmpc.safety.detour import HeuristicOptions
 from drmpc.safety.heuristic import HeuristicConfig, HeuristicPolicy
 from drmpc.safety.ood import KNNOODDetector
 from drmpc.sim.config import CrowdConfig, RobotConfig, TerminationConfig
@@ -37,17 +38,22 @@ def make_heuristic(
     human_radius: float,
     termination: TerminationConfig,
     corridor_width: float,
+    options: HeuristicOptions | None = None,
 ) -> HeuristicPolicy:
     """The heuristic policy whose CVMM margins match these settings.
 
     Args:
-        robot: the robot's radius and step length.
+        robot: the robot's radius, step length and turn-rate limit.
         human_radius: the people's radius in metres.
         termination: the raise margins the CVMM check uses.
         corridor_width: the scenario's full corridor width in metres.
+        options: the heuristic's rule (``EnvConfig.heuristic``; default
+            :class:`~drmpc.safety.detour.HeuristicOptions`).
     """
     crowd = CrowdConfig(radius=human_radius)
-    return HeuristicPolicy(HeuristicConfig.from_env(robot, crowd, termination, corridor_width))
+    return HeuristicPolicy(
+        HeuristicConfig.from_env(robot, crowd, termination, corridor_width, options)
+    )
 
 
 def threshold_progress(step: int, total_steps: int | None) -> float:
@@ -91,6 +97,11 @@ class SafetyShield:
             raise ValueError("a SafetyShield with an OOD detector needs a heuristic policy")
         self.detector = detector
         self.heuristic = heuristic
+
+    def reset(self) -> None:
+        """Forget the heuristic's committed side before a new episode."""
+        if self.heuristic is not None:
+            self.heuristic.reset()
 
     @property
     def active(self) -> bool:

@@ -22,6 +22,7 @@ from numpy.typing import NDArray
 from drmpc.control.mpc import MPCTracker
 from drmpc.control.mpc_config import MPCConfig, MPCResult
 from drmpc.obs.builder import Observation, ObservationBuilder, observation_space
+from drmpc.safety.detour import HeuristicOptions
 from drmpc.scenario.path import Localisation, Path
 from drmpc.scenario.spec import ScenarioSpec, load_scenario
 from drmpc.sim.config import (
@@ -62,6 +63,8 @@ class EnvConfig:
         reward: reward scales.
         termination: terminal thresholds.
         mpc: the MPC path tracker that provides ``mpc_actions``.
+        heuristic: the heuristic policy's rule (the ``heuristic`` baseline and the
+            ``dr-mpc-ood`` fallback built for this environment).
         mpc_in_observation: solve the MPC every step for ``mpc_actions`` (needed by every
             policy of the package; off only to use the bare simulator, then zeros).
         node_spacing: path node spacing in metres (ref: 0.2).
@@ -78,6 +81,7 @@ class EnvConfig:
     reward: RewardConfig = field(default_factory=RewardConfig)
     termination: TerminationConfig = field(default_factory=TerminationConfig)
     mpc: MPCConfig = field(default_factory=MPCConfig)
+    heuristic: HeuristicOptions = field(default_factory=HeuristicOptions)
     mpc_in_observation: bool = True
     node_spacing: float = 0.2
     max_recovery_steps: int = 40

@@ -1,8 +1,9 @@
 """Scenarios: which paths the robot follows and which crowd shares them.
 
 A scenario is either one of the built-ins (the paper's four training paths, alone or cycled
-as ``paper``) or a YAML file following the contract of docs/contracts.md (the full schema
-and every error: docs/scenarios.md)::
+as ``paper``; or one of the stress set, :data:`STRESS_SCENARIOS`, YAML files shipped in
+``drmpc/data/scenarios``) or a YAML file following the contract of docs/contracts.md (the
+full schema and every error: docs/scenarios.md)::
 
     name: hallway-s                     # optional (default: the file's stem)
     path: [[0, 0], [4, 0], [6, 2], [10, 2]]   # required: >= 2 points, metres
@@ -44,6 +45,24 @@ Point = tuple[float, float]
 
 #: Built-in scenario names, in the paper's cycle order, then the cycle itself.
 BUILTIN_SCENARIOS: tuple[str, ...] = ("circle-cw", "line-up", "circle-ccw", "line-down", "paper")
+
+#: The stress set (issue 38): people standing on the path, crowds that do not give way as
+#: ORCA's do, recorded pedestrians crossing the path, a dense crowd and a narrow corridor.
+#: Each is a scenario file shipped with the package (``drmpc/data/scenarios/<name>.yaml``),
+#: loaded by name like a built-in.
+STRESS_SCENARIOS: tuple[str, ...] = (
+    "stress-stand-one",
+    "stress-stand-two",
+    "stress-stand-sides",
+    "stress-social-force",
+    "stress-eth-cross",
+    "stress-hotel-cross",
+    "stress-zara1-cross",
+    "stress-dense-orca",
+    "stress-narrow",
+)
+#: The stress scenarios with people standing on the path.
+STANDING_SCENARIOS: tuple[str, ...] = STRESS_SCENARIOS[:3]
 
 TOP_LEVEL_KEYS: tuple[str, ...] = ("name", "path", "closed", "corridor_width", "humans", "arena")
 HUMANS_KEYS: tuple[str, ...] = ("count", "model", "static", "replay", "replay_offset")
@@ -271,12 +290,26 @@ def builtin_log(name: str) -> pathlib.Path:
     return pathlib.Path(str(res))
 
 
+def stress_scenario_file(name: str) -> pathlib.Path:
+    """Return the shipped file of a stress scenario (one of :data:`STRESS_SCENARIOS`).
+
+    Raises:
+        ScenarioError: ``name`` is not a stress scenario.
+
+    """
+    if name not in STRESS_SCENARIOS:
+        _unknown_name(name)
+    res = importlib.resources.files("drmpc").joinpath("data", "scenarios", f"{name}.yaml")
+    return pathlib.Path(str(res))
+
+
 def _unknown_name(name: str) -> NoReturn:
-    close = difflib.get_close_matches(name, BUILTIN_SCENARIOS, n=1)
+    known = (*BUILTIN_SCENARIOS, *STRESS_SCENARIOS)
+    close = difflib.get_close_matches(name, known, n=1)
     hint = f"did you mean {close[0]!r}? " if close else ""
     raise ScenarioError(
         f"unknown scenario {name!r}: not a built-in name and no such file; {hint}"
-        f"built-in scenarios: {', '.join(BUILTIN_SCENARIOS)} (or give a path to a YAML file)"
+        f"built-in scenarios: {', '.join(known)} (or give a path to a YAML file)"
     )
 
 
@@ -287,11 +320,12 @@ def _unknown_name(name: str) -> NoReturn:
 def load_scenario(name_or_path: str | os.PathLike[str]) -> ScenarioSpec:
     """Load a built-in scenario by name, or a scenario YAML file.
 
-    A built-in name wins over a file of the same name in the working directory; write
-    ``./paper`` to load such a file.
+    A built-in or stress name wins over a file of the same name in the working directory;
+    write ``./paper`` to load such a file.
 
     Args:
-        name_or_path: one of :data:`BUILTIN_SCENARIOS`, or the path of a YAML file.
+        name_or_path: one of :data:`BUILTIN_SCENARIOS` or :data:`STRESS_SCENARIOS`, or the
+            path of a YAML file.
 
     Returns:
         The validated :class:`ScenarioSpec`.
@@ -304,6 +338,8 @@ def load_scenario(name_or_path: str | os.PathLike[str]) -> ScenarioSpec:
     text = os.fspath(name_or_path)
     if text in BUILTIN_SCENARIOS:
         return builtin_scenario(text)
+    if text in STRESS_SCENARIOS:
+        return _load_file(stress_scenario_file(text), text)
     file = pathlib.Path(text).expanduser()
     if file.is_file():
         return _load_file(file, text)

@@ -17,6 +17,13 @@ EVAL_SEED_OFFSET = 1_000_003
 small integers used directly, so the two never overlap for seeds below 1000."""
 
 
+STOPPED_SPEED = 0.1
+"""A safety-human raise counts as the person's doing (``human_raise == "stopped"``) when the
+robot's executed speed at the raising step is at most this (m/s) and the nearest person was
+moving toward it. 0.1 lies between the two slowest backup speeds of the heuristic (ref: 0.05
+and 0.15 m/s): a robot creeping at 0.05 m/s is stopped, one at 0.15 m/s is not."""
+
+
 StepCallback = Callable[[Observation, float, Observation, bool, bool, dict[str, Any]], None]
 """``on_step(obs, reward, next_obs, terminated, truncated, info)`` of :func:`run_episode`."""
 
@@ -57,6 +64,11 @@ class EpisodeRecord:
         path_irregularity: total absolute heading change per metre driven, rad/m.
         jerk: mean absolute linear jerk, m/s^3 (second difference of the executed speed).
         reward_terms: the episode's sum of each reward term (``reward`` is their total).
+        human_raise: for an episode that ended in a safety-human raise, whose motion closed
+            the gap: ``"stopped"`` (the robot at most :data:`STOPPED_SPEED` and the nearest
+            person moving toward it: a replayed pedestrian walking into a robot that waits)
+            or ``"moving"`` (every other raise: the robot moved into the person); ``None``
+            for any other outcome.
     """
 
     scenario: str
@@ -77,6 +89,23 @@ class EpisodeRecord:
     path_irregularity: float = 0.0
     jerk: float = 0.0
     reward_terms: dict[str, float] = field(default_factory=dict)
+    human_raise: str | None = None
+
+
+def raise_cause(env: PathCrowdEnv, robot_speed: float) -> str:
+    """``"stopped"`` or ``"moving"``: who closed the gap at a safety-human raise just raised.
+
+    ``"stopped"`` when ``robot_speed`` is at most :data:`STOPPED_SPEED` and the nearest
+    active person's last velocity has a positive component toward the robot; else
+    ``"moving"``. Reads the environment's state after the raising step.
+    """
+    hm = env.humans
+    rel = env.pose[:2] - hm.positions[hm.active]
+    if robot_speed > STOPPED_SPEED or rel.shape[0] == 0:
+        return "moving"
+    i = int(np.argmin(np.hypot(rel[:, 0], rel[:, 1])))
+    toward = float(hm.velocities[hm.active][i] @ rel[i])
+    return "stopped" if toward > 0.0 else "moving"
 
 
 def run_episode(
@@ -139,6 +168,7 @@ def run_episode(
     dt = env.config.robot.dt
     time = steps * dt
     outcome = str(info["outcome"])
+    cause = raise_cause(env, speeds[-1]) if outcome == "safety_human" else None
     p = np.array(poses)
     travelled = float(np.hypot(*np.diff(p[:, :2], axis=0).T).sum())
     turning = float(np.abs((np.diff(p[:, 2]) + np.pi) % (2 * np.pi) - np.pi).sum())
@@ -163,6 +193,7 @@ def run_episode(
         path_irregularity=turning / travelled if travelled > 1e-6 else 0.0,
         jerk=jerk,
         reward_terms=terms,
+        human_raise=cause,
     )
 
 
@@ -223,7 +254,8 @@ def summarise(records: Sequence[EpisodeRecord]) -> dict[str, Any]:
     """Outcome rates, NNT, disturbance, deviation and return (docs/contracts.md §JSON output).
 
     The rates of the five outcomes (and ``timeout``, present only when an episode was
-    truncated) sum to 1. ``nnt`` is ``None`` when no episode succeeded.
+    truncated) sum to 1. ``nnt`` is ``None`` when no episode succeeded. ``shrr_stopped`` and
+    ``shrr_moving`` split ``shrr`` by :attr:`EpisodeRecord.human_raise` (they sum to it).
     """
     n = len(records)
     out: dict[str, Any] = {"episodes": n}
@@ -236,6 +268,9 @@ def summarise(records: Sequence[EpisodeRecord]) -> dict[str, Any]:
     }
     for outcome, key in keys.items():
         out[key] = sum(r.outcome == outcome for r in records) / n if n else 0.0
+    for cause in ("stopped", "moving"):
+        hits = sum(r.outcome == "safety_human" and r.human_raise == cause for r in records)
+        out[f"shrr_{cause}"] = hits / n if n else 0.0
     timeouts = sum(r.outcome == "timeout" for r in records)
     if timeouts:
         out["timeout"] = timeouts / n
@@ -283,6 +318,8 @@ SUMMARY_KEYS = (
     "sr",
     "edr",
     "shrr",
+    "shrr_stopped",
+    "shrr_moving",
     "scrr",
     "atr",
     "nnt",

@@ -110,7 +110,7 @@ def table1(tmp_path_factory):
         workers=1,
         name="table1",
         eval_episodes=2,
-        baselines=("orca", "heuristic"),
+        baselines=("mpc", "orca", "heuristic"),
         base_overrides=FAST,
         verbose=False,
     )
@@ -121,7 +121,7 @@ def test_tiny_table1_grid_end_to_end(table1):
     root, result = table1
     assert result.failed == ()
     assert [r.status for r in result.runs] == ["trained"] * 4
-    assert [r.status for r in result.baselines] == ["evaluated"] * 2
+    assert [r.status for r in result.baselines] == ["evaluated"] * 3
     for r in result.runs:
         ev = json.loads((r.path / "eval.json").read_text())
         assert ev["episodes"] == 2 and ev["evaluation"]["scenario"] == "paper"
@@ -160,7 +160,7 @@ def test_tiny_table1_grid_end_to_end(table1):
     lines = files.csv.read_text().splitlines()
     assert lines[0].startswith("name,label,runs,expected,sr,sr_ci95,edr")
     assert [line.split(",")[0] for line in lines[1:]] == [
-        "orca", "heuristic", "drl", "residual-drl", "dr-mpc", "dr-mpc-ood",
+        "mpc", "orca", "heuristic", "drl", "residual-drl", "dr-mpc", "dr-mpc-ood",
     ]  # fmt: skip
 
 
@@ -171,7 +171,8 @@ def test_rerun_skips_completed_runs(table1):
     write_tables(root, "table1")
     kept = ("final.pt", "eval.json", "grid.json", "table1.md", "table1.csv", "table1.json")
     before = {p: p.stat().st_mtime_ns for p in root.rglob("*") if p.name in kept}
-    assert len(before) == 10 + 4
+    # 4 runs x (final.pt, eval.json) and 3 baselines x eval.json; grid.json and 3 tables.
+    assert len(before) == 11 + 4
     again = run_grid(
         table1_grid(1, STEPS), root, workers=0, name="table1", eval_episodes=2,
         baselines=("orca", "heuristic"), base_overrides=FAST, verbose=False,
@@ -324,7 +325,7 @@ def test_table_grid_runs_only_the_chosen_rows_in_the_paper_order():
         "dr-mpc-seed0", "dr-mpc-ood-seed0", "dr-mpc-seed2", "dr-mpc-ood-seed2",
     ]  # fmt: skip
     assert baselines == ("orca",)
-    assert table_grid("table1", 1, 10) == (table1_grid(1, 10), ("orca", "heuristic"))
+    assert table_grid("table1", 1, 10) == (table1_grid(1, 10), ("mpc", "orca", "heuristic"))
     assert table_grid("table1", 1, 10, ["heuristic"]) == ([], ("heuristic",))
     specs, baselines = table_grid("table2", [1], 10, ["no-r_dist", "base"])
     assert [(s.run_id, s.overrides) for s in specs] == [
@@ -333,8 +334,8 @@ def test_table_grid_runs_only_the_chosen_rows_in_the_paper_order():
          (("env.reward.disturbance_speed", 0.0), ("env.reward.disturbance_heading", 0.0))),
     ]  # fmt: skip
     assert baselines == ()
-    with pytest.raises(ValueError, match="unknown row 'base' for table1; valid: orca, heuristic, "
-                       "drl, residual-drl, dr-mpc, dr-mpc-ood$"):  # fmt: skip
+    valid = "mpc, orca, heuristic, drl, residual-drl, dr-mpc, dr-mpc-ood"
+    with pytest.raises(ValueError, match=f"unknown row 'base' for table1; valid: {valid}$"):
         table_grid("table1", 1, 10, ["dr-mpc", "base"])
     with pytest.raises(ValueError, match="valid: base, no-r_pa, no-r_dev, no-r_goal"):
         table2_grid(1, 10, ["dr-mpc"])
@@ -345,7 +346,7 @@ def test_table_grid_runs_only_the_chosen_rows_in_the_paper_order():
 @pytest.mark.parametrize(
     ("argv", "message"),
     [
-        (["--models", "dr-mpc,dr-mpcc"], "unknown row 'dr-mpcc' for table1; valid: orca, "),
+        (["--models", "dr-mpc,dr-mpcc"], "unknown row 'dr-mpcc' for table1; valid: mpc, orca, "),
         (["--models", ","], "--models needs a comma-separated list"),
         (["--seed-list", "0,x"], "--seed-list takes integers like 0,2"),
         (["--ray-cpus", "0"], "--ray-cpus must be at least 1"),
@@ -394,10 +395,10 @@ def test_parts_of_a_grid_add_up_and_the_table_says_how_many_seeds_each_row_has(
     assert [r["run_id"] for r in listed["runs"]] == [
         "drl-seed0", "residual-drl-seed0", "dr-mpc-seed0", "dr-mpc-ood-seed0", "dr-mpc-seed1",
     ]  # fmt: skip
-    assert [b["name"] for b in listed["baselines"]] == ["orca", "heuristic"]
+    assert [b["name"] for b in listed["baselines"]] == ["mpc", "orca", "heuristic"]
     assert listed["seeds"] == [0, 1]
     rows = {r.name: (r.runs, r.expected) for r in collect_rows(root)}
-    assert rows == {"orca": (1, 1), "heuristic": (1, 1), "drl": (1, 2),
+    assert rows == {"mpc": (1, 1), "orca": (1, 1), "heuristic": (1, 1), "drl": (1, 2),
                     "residual-drl": (1, 2), "dr-mpc": (2, 2), "dr-mpc-ood": (1, 2)}  # fmt: skip
     assert "| DR-MPC | " in out and " | 2 |" in out and "| DRL |" in out and " | 1/2 |" in out
     assert "fewer seeds than the grid's (done/planned): DRL (1/2), Residual DRL (1/2), " in out

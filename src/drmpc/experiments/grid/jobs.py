@@ -200,7 +200,9 @@ def _eval_matches(path: Path, meta: Mapping[str, Any]) -> bool:
     if data is None:
         return False
     got = data.get("evaluation", {})
-    return all(got.get(k) == v for k, v in meta.items())
+    # Evaluations written before the summary had the episode return are redone, so that
+    # every row of a table has its Return.
+    return "return" in data and all(got.get(k) == v for k, v in meta.items())
 
 
 def _flatten(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:

@@ -15,9 +15,11 @@ TABLE1_MODELS = ("drl", "residual-drl", "dr-mpc", "dr-mpc-ood")
 """Table I's learned models, in the paper's row order."""
 
 
-TABLE1_BASELINES = ("orca", "heuristic")
-"""Non-learned policies evaluated beside Table I (the paper shows ORCA; the heuristic
-policy is the safety pipeline's fallback alone, a useful floor for DR-MPC w/ OOD)."""
+TABLE1_BASELINES = ("mpc", "orca", "heuristic")
+"""Non-learned policies evaluated beside Table I on the same episodes: MPC (the tracker
+DR-MPC starts from, so a learned row below it has learned nothing useful), ORCA (in the
+paper's table) and the heuristic policy (the safety pipeline's fallback alone, a floor for
+DR-MPC w/ OOD)."""
 
 
 ABLATIONS: dict[str, tuple[str, ...]] = {

@@ -4,7 +4,6 @@ import json
 import time
 
 import pytest
-import ray
 from test_grid import FAST, STEPS  # tests/experiments is on sys.path (pytest's rootdir mode)
 
 from drmpc.cli import main
@@ -15,6 +14,9 @@ from drmpc.rl.trainer import Trainer
 SPECS = table1_grid(1, STEPS, ["drl", "dr-mpc-ood"])
 BROKEN = RunSpec("broken", "dr-mpc", 0, STEPS, (("train.scenario", "no-such-scenario"),))
 GRID = {"name": "table1", "eval_episodes": 2, "base_overrides": FAST, "verbose": False}
+
+# Skipped cleanly (not a collection error) where the ray extra is not installed.
+ray = pytest.importorskip("ray", reason="the ray extra is not installed")
 
 
 class KilledError(Exception):

@@ -6,7 +6,10 @@ reference implementation (``ref``); docs/defaults.md lists every such default.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
+
+from drmpc.core.names import BUILTIN_LOGS
 
 
 @dataclass(frozen=True)
@@ -79,6 +82,73 @@ class SocialForceConfig:
 
 
 @dataclass(frozen=True)
+class CrowdMixtureConfig:
+    """Training beyond ORCA: the crowd model drawn per episode from a weighted mixture.
+
+    Off by default (the paper trains on ORCA humans only). When a weight other than ``orca``
+    is positive, every hard reset and every new traversal of the continuous task (after a
+    success, an end deviation or a timeout) draws one of the four crowds with probability
+    proportional to its weight (:class:`~drmpc.sim.humans.mixture.MixtureHumans`). The
+    scenario's standing people stay in every one.
+
+    Attributes:
+        orca: weight of the scenario's crowd moved by ORCA (paper: the only model, 1).
+        social_force: weight of the same crowd moved by the social force model (0).
+        standing: weight of people standing on the path ahead and nobody walking (0).
+        replay: weight of recorded pedestrians replayed through the arena (0).
+        standing_count: a standing episode puts 1 to this many people on the path, each
+            equally likely (2: the paper's qualitative OOD test has two).
+        standing_lateral: their offsets from the centreline are uniform in +- this, metres
+            (0.3: as the stress scenario ``stress-stand-sides``).
+        replay_log: the built-in log replayed (``eth``, ``hotel`` or ``zara1``; ``eth``:
+            the busiest of the three, the scene of ``examples/scenarios/eth-replay.yaml``),
+            its median position moved to the arena's centre.
+    """
+
+    orca: float = 1.0
+    social_force: float = 0.0
+    standing: float = 0.0
+    replay: float = 0.0
+    standing_count: int = 2
+    standing_lateral: float = 0.3
+    replay_log: str = "eth"
+
+    def __post_init__(self) -> None:
+        for name in ("orca", "social_force", "standing", "replay", "standing_lateral"):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
+                raise ValueError(
+                    f"crowd.mixture.{name} must be a finite number >= 0, got {value!r}"
+                )
+        if self.orca + self.social_force + self.standing + self.replay <= 0:
+            raise ValueError("crowd.mixture: at least one weight must be positive, got all 0")
+        if self.standing_count < 1:
+            raise ValueError(
+                f"crowd.mixture.standing_count must be at least 1, got {self.standing_count}"
+            )
+        if self.replay_log not in BUILTIN_LOGS:
+            raise ValueError(
+                f"crowd.mixture.replay_log must be one of {', '.join(BUILTIN_LOGS)}, "
+                f"got {self.replay_log!r}"
+            )
+
+    @property
+    def weights(self) -> dict[str, float]:
+        """The four weights by crowd name, in the order the draw uses."""
+        return {
+            "orca": float(self.orca),
+            "social_force": float(self.social_force),
+            "standing": float(self.standing),
+            "replay": float(self.replay),
+        }
+
+    @property
+    def active(self) -> bool:
+        """Whether any crowd other than ORCA can be drawn (else the paper's ORCA crowd)."""
+        return any(w > 0 for name, w in self.weights.items() if name != "orca")
+
+
+@dataclass(frozen=True)
 class CrowdConfig:
     """The simulated crowd (paper Section VI-A; numbers from ref).
 
@@ -101,6 +171,7 @@ class CrowdConfig:
             depth in metres are not counted as collisions in checks and tests (0.05).
         orca: ORCA parameters.
         social_force: social force parameters.
+        mixture: a per-episode mixture of crowd models for training (off: ORCA only, paper).
     """
 
     count: int = 6
@@ -118,6 +189,7 @@ class CrowdConfig:
     overlap_tolerance: float = 0.05
     orca: OrcaConfig = field(default_factory=OrcaConfig)
     social_force: SocialForceConfig = field(default_factory=SocialForceConfig)
+    mixture: CrowdMixtureConfig = field(default_factory=CrowdMixtureConfig)
 
 
 @dataclass(frozen=True)

@@ -169,7 +169,12 @@ class PathCrowdEnv(gym.Env[Observation, np.ndarray]):
                 else ReplaySpec(source=str(hs.replay), offset=hs.replay_offset)
             )
         self.humans: HumanModel = make_human_model(
-            cfg.crowd, self.spec_scenario.arena_for_crowd(), static, replay, dt=cfg.robot.dt
+            cfg.crowd,
+            self.spec_scenario.arena_for_crowd(),
+            static,
+            replay,
+            dt=cfg.robot.dt,
+            current_path=lambda: self.path,
         )
         self._static_mask = np.zeros(self.humans.num_slots, dtype=bool)
         if static.shape[0]:
@@ -581,6 +586,10 @@ class PathCrowdEnv(gym.Env[Observation, np.ndarray]):
             leg = (leg + 1) % len(self.paths) if previous != "timeout" else leg
             self._episode = _Episode(leg=leg)
             self._place_robot_at_start()
+            # A crowd mixture draws the next path's crowd (other models carry on).
+            robot_radius = self.config.robot.radius
+            if self.humans.new_traversal(self.np_random, self._pose[:2].copy(), robot_radius):
+                self._observe_humans()
         else:
             self._episode = _Episode(leg=leg)
         steps = self._recover()

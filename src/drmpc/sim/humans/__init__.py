@@ -7,12 +7,15 @@ crowd configuration.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 from numpy.typing import ArrayLike
 
 from drmpc.core.names import HUMAN_MODELS
 from drmpc.sim.config import CrowdConfig
 from drmpc.sim.humans.base import Arena, HumanModel, HumanPlan
+from drmpc.sim.humans.mixture import MixtureHumans, PathStandingHumans
 from drmpc.sim.humans.orca import OrcaHumans
 from drmpc.sim.humans.pedestrians import (
     BUILTIN_LOGS,
@@ -26,14 +29,21 @@ from drmpc.sim.humans.social_force import SocialForceHumans
 from drmpc.sim.humans.spawn import SpawnError
 from drmpc.sim.humans.static import StaticHumans
 
+if TYPE_CHECKING:
+    from collections.abc import Callable
+
+    from drmpc.scenario.path import Path
+
 __all__ = [
     "BUILTIN_LOGS",
     "HUMAN_MODELS",
     "Arena",
     "HumanModel",
     "HumanPlan",
+    "MixtureHumans",
     "OrcaHumans",
     "PedestrianLog",
+    "PathStandingHumans",
     "PedestrianLogError",
     "ReplayHumans",
     "ReplaySpec",
@@ -53,6 +63,7 @@ def make_human_model(
     replay: ReplaySpec | None = None,
     *,
     dt: float = 0.25,
+    current_path: Callable[[], Path] | None = None,
 ) -> HumanModel:
     """Build the human model a scenario asks for.
 
@@ -62,13 +73,17 @@ def make_human_model(
         static: ``(k, 2)`` standing humans, extra slots in every model.
         replay: the log to replay; required when ``crowd.model == "replay"``.
         dt: step length of the warm-start steps run inside ``reset`` (the control period).
+        current_path: returns the path of the traversal being started; needed by a crowd
+            mixture that can put people on the path (``crowd.mixture.standing > 0``).
 
     Returns:
+        ``MixtureHumans`` when ``crowd.mixture`` can draw another crowd than ORCA;
         ``ReplayHumans`` for ``replay``; ``StaticHumans`` when ``crowd.count`` is 0 (only
         standing people, possibly none); otherwise ``OrcaHumans`` or ``SocialForceHumans``.
 
     Raises:
-        ValueError: unknown model, or ``replay`` without a spec.
+        ValueError: unknown model, ``replay`` without a spec, or a mixture with standing
+            people and no ``current_path``.
 
     """
     if crowd.model not in HUMAN_MODELS:
@@ -76,6 +91,10 @@ def make_human_model(
             f"unknown human model {crowd.model!r}; expected one of {', '.join(HUMAN_MODELS)}"
         )
     static_xy = np.zeros((0, 2)) if static is None else static
+    if crowd.mixture.active:
+        if current_path is None and crowd.mixture.standing > 0:
+            raise ValueError("a crowd mixture with standing people needs current_path")
+        return MixtureHumans(crowd, arena, static_xy, current_path or _no_path, dt=dt)
     if crowd.model == "replay":
         if replay is None:
             raise ValueError("human model 'replay' needs a replay log (ReplaySpec)")
@@ -87,3 +106,7 @@ def make_human_model(
     if crowd.model == "orca":
         return OrcaHumans(crowd, arena, static_xy, warm_start_dt=dt)
     return SocialForceHumans(crowd, arena, static_xy, warm_start_dt=dt)
+
+
+def _no_path() -> Path:
+    raise RuntimeError("this crowd mixture was built without current_path")

@@ -96,6 +96,19 @@ class HumanModel(ABC):
             dt: step length in seconds.
         """
 
+    def new_traversal(
+        self, rng: np.random.Generator, robot_xy: FloatArray, robot_radius: float
+    ) -> bool:
+        """Hear that the continuous task starts its next path; the crowd carries on.
+
+        Called after a success, an end deviation or a timeout. Nothing happens here;
+        :class:`~drmpc.sim.humans.mixture.MixtureHumans` draws its next crowd.
+
+        Returns:
+            Whether the people changed (then the caller observes them afresh).
+        """
+        return False
+
     @abstractmethod
     def advance(self, velocities: FloatArray, dt: float) -> None:
         """Move the humans with ``velocities`` for ``dt`` and update goals / entries."""

@@ -32,10 +32,51 @@ def cmd_plot(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_stress(args: argparse.Namespace) -> int:
+    """``drmpc experiment stress``: every policy on every stress scenario, one table."""
+    from drmpc.experiments.stress import (
+        default_policies,
+        parse_policies,
+        parse_scenarios,
+        run_stress,
+        stress_status,
+    )
+    from drmpc.experiments.stress_table import write_stress_tables
+
+    if args.episodes < 1:
+        raise CLIError(f"--episodes must be at least 1, got {args.episodes}")
+    if args.workers < 0:
+        raise CLIError(f"--workers must be at least 0, got {args.workers}")
+    policies = parse_policies(comma_list(args.policies, "--policies") or default_policies())
+    scenarios = parse_scenarios(comma_list(args.scenarios, "--scenarios"))
+    out = Path(args.out or "results/stress")
+    if out.exists() and not out.is_dir():
+        raise CLIError(f"--out {out}: exists and is not a folder")
+    if args.status:
+        st = stress_status(out, policies, scenarios, args.episodes)
+        total = len(st.done) + len(st.missing)
+        print(f"stress in {out}: {len(st.done)} of {total} evaluations complete")
+        for key, scen in st.missing:
+            print(f"  to evaluate: {key} on {scen}")
+        return 0
+    t0 = time.perf_counter()
+    n = run_stress(out, policies, scenarios, args.episodes, workers=args.workers, progress=eprint)
+    md, text = write_stress_tables(out, policies, scenarios, args.episodes)
+    eprint(f"wrote {md} ({n} evaluations in {time.perf_counter() - t0:.0f} s)")
+    print(text, end="")
+    return 0
+
+
 def cmd_experiment(args: argparse.Namespace) -> int:
     """``drmpc experiment``: train, evaluate and tabulate a paper table's grid."""
     from drmpc.experiments.grid import run_grid, table_grid
     from drmpc.experiments.tables import format_duration, write_tables
+
+    if args.table == "stress":
+        return cmd_stress(args)
+    for opt in ("policies", "scenarios"):
+        if getattr(args, opt) is not None:
+            raise CLIError(f"--{opt} is an option of 'drmpc experiment stress' only")
 
     for opt, low in (
         ("seeds", 1), ("steps", 1), ("workers", 0), ("episodes", 1), ("ray_cpus", 1),
@@ -170,11 +211,19 @@ def add_parsers(sub: Any) -> None:
         "experiment",
         help="train and evaluate the grid of a paper table (models x seeds), then tabulate",
         description="Reproduce the paper's Table I (model comparison) or Table II (reward "
-        "ablation): train every run of the grid, evaluate each on fixed seeded episodes, and "
-        "write <out>/<table>.md, .csv and _curves.png. Re-running skips complete runs and "
-        "resumes interrupted ones.",
+        "ablation), or train DR-MPC w/ OOD on a mixture of crowd models (mixture): train "
+        "every run of the grid, evaluate each on fixed seeded episodes, and write "
+        "<out>/<table>.md, .csv and _curves.png. Re-running skips complete runs and resumes "
+        "interrupted ones. 'stress' trains nothing: it evaluates --policies on paper and every "
+        "stress scenario into <out>/stress.md, .csv and .json, keeping evaluations already "
+        "done.",
     )
-    ex.add_argument("table", choices=("table1", "table2"), help="which table")
+    ex.add_argument(
+        "table",
+        choices=("table1", "table2", "mixture", "stress"),
+        help="which table: table1, table2, mixture (DR-MPC w/ OOD trained on a mixture of "
+        "crowd models) or stress (policies on the stress scenarios, no training)",
+    )
     ex.add_argument("--seeds", type=int, default=3, help="training seeds per row (default 3)")
     ex.add_argument("--steps", type=int, default=37_500, help="data steps per run (paper: 37,500)")
     ex.add_argument(
@@ -183,9 +232,12 @@ def add_parsers(sub: Any) -> None:
         default=1,
         help="runs trained at once in local processes (default 1; 0: in this process)",
     )
-    ex.add_argument("--out", default=None, help="grid folder (default results/<table>)")
+    ex.add_argument("--out", default=None, help="output folder (default results/<table>)")
     ex.add_argument(
-        "--episodes", type=int, default=100, help="evaluation episodes per run (default 100)"
+        "--episodes",
+        type=int,
+        default=100,
+        help="evaluation episodes per run (default 100); for stress, per policy and scenario",
     )
     ex.add_argument(
         "--models",
@@ -225,6 +277,21 @@ def add_parsers(sub: Any) -> None:
         "holding the very same run (same config, same evaluation episodes) instead of "
         "training it, e.g. --reuse results/table1 for table2's base row (Table I's "
         "DR-MPC w/ OOD); repeatable",
+    )
+    ex.add_argument(
+        "--policies",
+        default=None,
+        metavar="POLICY,...",
+        help="stress only: built-in policies (mpc, heuristic, heuristic-nearest, orca) and "
+        "checkpoints, comma-separated (default: the built-ins and the committed "
+        "results/table1 dr-mpc-ood seeds 0-2 and dr-mpc seed 0, and results/mixture's runs, "
+        "where present); the seeds of one grid row are averaged",
+    )
+    ex.add_argument(
+        "--scenarios",
+        default=None,
+        metavar="SCENARIO,...",
+        help="stress only: scenarios, comma-separated (default paper and every stress-* scenario)",
     )
     ex.add_argument(
         "--status",

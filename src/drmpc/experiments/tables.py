@@ -577,6 +577,7 @@ def plot_curves(rows: Sequence[TableRow], out: str | Path) -> Path | None:
 TITLES = {
     "table1": "Table I: performance comparison",
     "table2": "Table II: reward ablation on DR-MPC w/ OOD",
+    "mixture": "DR-MPC w/ OOD trained on a mixture of crowd models",
 }
 
 

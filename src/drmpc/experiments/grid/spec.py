@@ -146,6 +146,36 @@ TABLE2_ROWS = ("base", *ABLATIONS)
 """Table II's rows in the paper's order: all rewards, then each ablation."""
 
 
+MIXTURE_ROWS = ("dr-mpc-ood",)
+"""The mixture grid's one row: DR-MPC w/ OOD, named as in Table I (``dr-mpc-ood-seed<k>``)."""
+
+
+MIXTURE_WEIGHTS: dict[str, float] = {
+    "orca": 0.4,
+    "social_force": 0.2,
+    "standing": 0.2,
+    "replay": 0.2,
+}
+"""``env.crowd.mixture`` weights of the mixture grid: ORCA keeps the largest share so that
+the paper's task stays the most common one (the row is judged on ``paper`` too), the social
+force crowd, people standing on the path and replayed ETH pedestrians share the rest
+equally. A choice, not a measurement: no mixture run has been trained yet."""
+
+
+def mixture_grid(seeds: int | Iterable[int], steps: int) -> list[RunSpec]:
+    """DR-MPC w/ OOD trained on :data:`MIXTURE_WEIGHTS`' crowd mixture, for every seed.
+
+    Args:
+        seeds: a number of seeds (``0 .. n-1``) or the seeds themselves.
+        steps: data steps per run (paper: 37,500).
+
+    Raises:
+        ValueError: no seeds.
+    """
+    ov = tuple((f"env.crowd.mixture.{k}", v) for k, v in MIXTURE_WEIGHTS.items())
+    return [RunSpec("dr-mpc-ood", "dr-mpc-ood", s, steps, ov) for s in _seeds(seeds)]
+
+
 def table1_grid(
     seeds: int | Iterable[int], steps: int, models: Iterable[str] | None = None
 ) -> list[RunSpec]:
@@ -192,10 +222,10 @@ def table2_grid(
 def table_grid(
     table: str, seeds: int | Iterable[int], steps: int, rows: Iterable[str] | None = None
 ) -> tuple[list[RunSpec], tuple[str, ...]]:
-    """The runs and baselines of ``table1`` or ``table2``, or of some of its rows.
+    """The runs and baselines of ``table1``, ``table2`` or ``mixture``, or of some rows.
 
     Args:
-        table: ``table1`` or ``table2``.
+        table: ``table1``, ``table2`` or ``mixture`` (:func:`mixture_grid`).
         seeds: a number of seeds (``0 .. n-1``) or the seeds themselves.
         steps: data steps per run.
         rows: row names to run (default all): Table I's models and baselines
@@ -209,8 +239,11 @@ def table_grid(
     """
     if table == "table2":
         return table2_grid(seeds, steps, rows), ()
+    if table == "mixture":
+        _select("mixture", MIXTURE_ROWS, rows)
+        return mixture_grid(seeds, steps), ()
     if table != "table1":
-        raise ValueError(f"unknown table {table!r}; valid: table1, table2")
+        raise ValueError(f"unknown table {table!r}; valid: table1, table2, mixture")
     if rows is None:
         return table1_grid(seeds, steps), TABLE1_BASELINES
     wanted = list(rows)

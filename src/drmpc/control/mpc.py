@@ -55,6 +55,10 @@ from drmpc.sim.geometry import unicycle_arc
 
 FloatArray = NDArray[np.float64]
 
+REPLAY_LIMIT = 20_000
+"""Solves since the last reset whose inputs a tracker records for :meth:`MPCTracker.after_restore`
+(a training episode has a few hundred; beyond this the record is dropped)."""
+
 
 ComplexArray = NDArray[np.complex128]
 
@@ -145,6 +149,10 @@ class MPCTracker:
         self._prev_path: Path | None = None
         self._anchor = -math.inf
         self._fallback_streak = 0
+        # The inputs (x, y, theta, s) of every solve since the last reset, flat; None once
+        # past REPLAY_LIMIT. OSQP keeps scaled QP data of its own between solves, which no
+        # API reads back, so after_restore rebuilds its workspace by replaying them.
+        self._replay: list[float] | None = []
 
     # ------------------------------------------------------------------ public API
 
@@ -189,6 +197,29 @@ class MPCTracker:
         self._prev_path = None
         self._anchor = -math.inf
         self._fallback_streak = 0
+        self._replay = []
+
+    def after_restore(self) -> None:
+        """Rebuild OSQP's workspace after :func:`drmpc.sim.snapshot.restore` wrote this tracker.
+
+        The solver carries rounding of earlier solves in its own scaled copy of the QP data,
+        so a new workspace plans the next step a few 1e-16 differently. The solves since the
+        last reset are replayed from their recorded inputs, which rebuilds the workspace bit
+        for bit; the restored warm start and anchor are then kept. Past
+        :data:`REPLAY_LIMIT` solves without a reset nothing is replayed (a long deployment;
+        training episodes are far shorter).
+        """
+        keep = {k: getattr(self, k) for k in ("_prev_u", "_prev_y", "_anchor", "_fallback_streak")}
+        inputs, path = self._replay, self._prev_path
+        self.reset()
+        if inputs is not None and path is not None:
+            for i in range(0, len(inputs), 4):
+                x, y, th, s = inputs[i : i + 4]
+                self.solve((x, y, th), path, s)
+        self._prev_path = path
+        self._replay = inputs
+        for k, v in keep.items():
+            setattr(self, k, v)
 
     def solve(self, pose: ArrayLike, path: Path, s: float) -> MPCResult:
         """Plan N actions that track ``path`` from ``pose``.
@@ -219,6 +250,10 @@ class MPCTracker:
         if path is not self._prev_path:
             self.reset()
             self._prev_path = path
+        if self._replay is not None:
+            self._replay.extend((x0, y0, th0, s))
+            if len(self._replay) > 4 * REPLAY_LIMIT:
+                self._replay = None
 
         n, length = self._n, path.length
         s = min(max(s, 0.0), length)

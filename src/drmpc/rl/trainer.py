@@ -301,6 +301,8 @@ class Trainer:
         self.learner_count = 0
         self.episode_returns: deque[float] = deque(maxlen=100)
         self.episode_return = 0.0
+        #: The data step of the last metrics record (``act/*`` sums are averaged since then).
+        self._logged = 0
         self.progress = progress
         self.out.mkdir(parents=True, exist_ok=True)
         if state is None:
@@ -331,6 +333,10 @@ class Trainer:
             "learner_count": self.learner_count,
             "episode_returns": list(self.episode_returns),
             "episode_return": self.episode_return,
+            "logged": self._logged,
+            # The heuristic fallback of dr-mpc-ood may keep memory between steps.
+            "shield": snapshot(self.shield.heuristic) if self.shield.heuristic else {},
+            "cuda_rng": torch.cuda.get_rng_state_all() if self.device.type == "cuda" else [],
             "machine": self.machine,
         }
 
@@ -348,6 +354,12 @@ class Trainer:
         self.learner_count = int(s["learner_count"])
         self.episode_returns.extend(s["episode_returns"])
         self.episode_return = float(s["episode_return"])
+        # Checkpoints from before these entries were written at metrics records.
+        self._logged = int(s.get("logged", self.start_step))
+        if self.shield.heuristic is not None and s.get("shield"):
+            restore(self.shield.heuristic, s["shield"])
+        if s.get("cuda_rng") and self.device.type == "cuda":
+            torch.cuda.set_rng_state_all(s["cuda_rng"])
 
     def _policy_payload(self, step: int) -> dict[str, Any]:
         return policy_payload(self.cfg, self.agent, self.detector, step)
@@ -429,7 +441,8 @@ class Trainer:
                 dynamic_ncols=True,
             )
         t0 = time.perf_counter()
-        t_log, logged = t0, self.start_step
+        # ``paced``: where the pace of this process's steps is measured from.
+        t_log, paced, logged = t0, self.start_step, self._logged
         timing = {"env": 0.0, "update": 0.0}
         for step in range(self.start_step, t.steps):
             if self.detector is not None and step % self.cfg.ood.refit_every == 0:
@@ -477,6 +490,7 @@ class Trainer:
                 metrics = self.rolling.metrics()
                 n = max(self.learner_count, 1)
                 since = done - logged
+                window = done - paced
                 for k, v in self.learner_sums.items():
                     metrics[k] = v / (since if k.startswith("act/") else n)
                 if self.episode_returns:
@@ -486,10 +500,11 @@ class Trainer:
                 metrics["time/steps_per_second"] = (done - self.start_step) / max(now - t0, 1e-9)
                 # The since-start average hides a machine that slows down mid-run; this is
                 # the pace of the steps since the last record alone.
-                metrics["time/window_steps_per_second"] = (done - logged) / max(now - t_log, 1e-9)
-                t_log, logged = now, done
-                metrics["time/env_ms"] = 1000 * timing["env"] / since
-                metrics["time/update_ms"] = 1000 * timing["update"] / since
+                metrics["time/window_steps_per_second"] = window / max(now - t_log, 1e-9)
+                t_log, paced, logged = now, done, done
+                self._logged = done
+                metrics["time/env_ms"] = 1000 * timing["env"] / window
+                metrics["time/update_ms"] = 1000 * timing["update"] / window
                 timing = {"env": 0.0, "update": 0.0}
                 self.learner_sums, self.learner_count = {}, 0
                 self.log.write(done, metrics)

@@ -36,10 +36,21 @@ from drmpc.sim.config import ObservationConfig
 SHAPES = observation_shapes(ObservationConfig())
 
 
+def physical(obs):
+    """Synthetic observations made physically possible (what the learner accepts): path
+    headings as unit vectors, past velocities within the robot's limits."""
+    heading = np.arctan2(obs["path"][..., 3], obs["path"][..., 2])
+    obs["path"][..., 2], obs["path"][..., 3] = np.cos(heading), np.sin(heading)
+    np.clip(obs["robot_velocities"], -1.0, 1.0, out=obs["robot_velocities"])
+    return obs
+
+
 def transition(seed=0):
     rng = np.random.default_rng(seed)
-    obs = {k: v[0] for k, v in synthetic_observations(ObservationConfig(), 2, rng).items()}
-    nxt = {k: v[1] for k, v in synthetic_observations(ObservationConfig(), 2, rng).items()}
+    pair = synthetic_observations(ObservationConfig(), 2, rng)
+    obs = physical({k: v[0] for k, v in pair.items()})
+    pair = synthetic_observations(ObservationConfig(), 2, rng)
+    nxt = physical({k: v[1] for k, v in pair.items()})
     return Transition(
         obs=obs,
         action=np.array([0.5, -0.1]),

@@ -29,9 +29,9 @@ each ``sync`` request.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
-import sys
 import threading
 import time
 from dataclasses import dataclass
@@ -47,6 +47,7 @@ from drmpc.core.names import REMOTE_MODELS
 from drmpc.policy.checkpoint import apply_policy_weights
 from drmpc.rl.agents import Agent, make_agent
 from drmpc.rl.buffer import ReplayBuffer, observation_shapes
+from drmpc.rl.inbox import LearnerInbox, WeightsGate, check_streamed
 from drmpc.rl.io import MetricsLog, atomic_write_json, load_checkpoint, save_checkpoint
 from drmpc.rl.provenance import machine_changes, machine_info
 from drmpc.rl.trainer import (
@@ -60,14 +61,9 @@ from drmpc.rl.trainer import (
     stored_action,
     validate,
 )
+from drmpc.rl.validate import InvalidTransitionError, transition_limits
 from drmpc.runtime.streaming import RobotLink, StreamConfig, endpoints
-from drmpc.runtime.wire import (
-    PolicyWeights,
-    StreamError,
-    Transition,
-    decode_robot_message,
-    encode_weights,
-)
+from drmpc.runtime.wire import MAX_HEADER_BYTES, PolicyWeights, Transition, encode_weights
 from drmpc.safety.ood import KNNOODDetector
 from drmpc.sim.env import PathCrowdEnv
 from drmpc.sim.rewards import REWARD_TERMS
@@ -94,6 +90,14 @@ class LearnerConfig:
         republish_min_s: a ``sync`` request within this many seconds of the last publication
             is not answered again (ours: 0.25 s, half the robot's request interval).
         queue_limit: received messages ZeroMQ holds while the learner is busy (10,000).
+        max_message_bytes: the largest message frame the transitions socket accepts
+            (ZeroMQ's ``MAXMSGSIZE``: a peer that sends a bigger one is disconnected before
+            it is read; 1 MiB, about 600 times a transition frame of the paper's layout; at
+            least the run's largest observation array and 64 KiB, checked at start).
+        robot_address: accept transitions, ``sync`` and ``bye`` only from this IP address
+            (ZeroMQ's ``Peer-Address``; tcp endpoints only; ``""``, the default: from any
+            peer). An address is no authentication: it keeps other hosts from ending the
+            run or feeding it, not a host that can take that address.
     """
 
     bind: str = "tcp://*:5555"
@@ -101,6 +105,8 @@ class LearnerConfig:
     publish_every: int = 100
     republish_min_s: float = 0.25
     queue_limit: int = 10_000
+    max_message_bytes: int = 1 << 20
+    robot_address: str = ""
 
     def __post_init__(self) -> None:
         endpoints(self.bind)
@@ -112,6 +118,13 @@ class LearnerConfig:
             raise ValueError(f"republish_min_s must be >= 0, got {self.republish_min_s}")
         if self.queue_limit < 1:
             raise ValueError(f"queue_limit must be >= 1, got {self.queue_limit}")
+        if not MAX_HEADER_BYTES <= self.max_message_bytes <= 1 << 31:
+            raise ValueError(
+                f"max_message_bytes must be in [{MAX_HEADER_BYTES}, {1 << 31}], "
+                f"got {self.max_message_bytes}"
+            )
+        if self.robot_address and not self.bind.startswith("tcp://"):
+            raise ValueError("robot_address needs a tcp:// bind (other transports have none)")
 
 
 class LearnerService:
@@ -173,15 +186,21 @@ class LearnerService:
         self.detector = KNNOODDetector(cfg.ood) if t.model == "dr-mpc-ood" else None
         self.expected = observation_shapes(cfg.env.obs)
         self.rolling = Rolling(t.window)
+        self.limits = transition_limits(cfg)
+        largest = max(math.prod(s) * d.itemsize for s, d in self.expected.values())
+        if self.config.max_message_bytes < largest:
+            raise ValueError(
+                f"learner max_message_bytes = {self.config.max_message_bytes} is below this "
+                f"run's largest observation array ({largest} bytes)"
+            )
+        self.inbox = LearnerInbox(self.expected, self.config.robot_address)
+        self.gate = WeightsGate()
         self.transitions = 0
         """Transitions learned from (added, and their updates done)."""
         self.updates = 0
         """Learner updates done."""
         self.version = -1
         """Version of the last publication (-1: none yet)."""
-        self.rejected = 0
-        """Received messages dropped as malformed."""
-        self.last_rejection: str | None = None
         self._sums: dict[str, float] = {}
         self._count = 0
         self._timing = {"update": 0.0, "publish": 0.0, "publishes": 0.0}
@@ -201,6 +220,7 @@ class LearnerService:
         t_ep, w_ep = endpoints(self.config.bind)
         self._pull = self._ctx.socket(zmq.PULL)
         self._pull.setsockopt(zmq.RCVHWM, self.config.queue_limit)
+        self._pull.setsockopt(zmq.MAXMSGSIZE, self.config.max_message_bytes)
         self._pub = self._ctx.socket(zmq.PUB)
         # A slow subscriber only ever needs the newest weights: keep few in flight.
         self._pub.setsockopt(zmq.SNDHWM, 4)
@@ -217,6 +237,16 @@ class LearnerService:
             tensorboard=t.tensorboard,
         )
 
+    @property
+    def rejected(self) -> int:
+        """Received messages dropped: malformed, from another address, or invalid."""
+        return self.inbox.rejected
+
+    @property
+    def last_rejection(self) -> str | None:
+        """Why the last message was dropped (``None``: none yet)."""
+        return self.inbox.last_rejection
+
     # ------------------------------------------------------------------ publishing
     def weights(self) -> PolicyWeights:
         """The current weights as the robot receives them."""
@@ -232,9 +262,17 @@ class LearnerService:
         )
 
     def publish(self) -> None:
-        """Publish the current weights (a new version)."""
+        """Publish the current weights (a new version).
+
+        Weights with a NaN or an infinity never go out: the new version carries the last
+        good ones (see :class:`~drmpc.rl.inbox.WeightsGate`).
+        """
         t0 = time.perf_counter()
-        frames = encode_weights(self.weights())
+        w = self.weights()
+        good = self.gate.good
+        if self.gate.admit(w) is not None and good is not None:
+            w = dataclasses.replace(w, actor=good.actor, ood=good.ood)
+        frames = encode_weights(w)
         self.version += 1
         self._pub.send_multipart(frames, copy=False)
         self._published, self._published_at = frames, time.monotonic()
@@ -252,8 +290,14 @@ class LearnerService:
 
     # ------------------------------------------------------------------ learning
     def add(self, tr: Transition) -> None:
-        """Learn from one transition: store it, update, refit, log, checkpoint, publish."""
+        """Learn from one transition: store it, update, refit, log, checkpoint, publish.
+
+        Raises:
+            InvalidTransitionError: a transition outside the physical bounds
+                (:mod:`drmpc.rl.validate`); nothing has changed.
+        """
         t = self.cfg.train
+        check_streamed(self.limits, tr)
         self.buffer.add(
             tr.obs,
             tr.action,
@@ -304,6 +348,8 @@ class LearnerService:
         m["stream/weights_version"] = float(self.version)
         m["stream/weights_bytes"] = float(self.weights_bytes)
         m["stream/rejected"] = float(self.rejected)
+        m["learner/rejected"] = float(self.inbox.invalid)
+        m["learner/withheld"] = float(self.gate.withheld)
         m["stream/buffer_size"] = float(len(self.buffer))
         m["time/update_ms"] = 1000 * self._timing["update"] / t.log_every
         pubs = self._timing["publishes"]
@@ -335,7 +381,7 @@ class LearnerService:
         save_checkpoint(self.out / "checkpoint.pt", state)
         save_checkpoint(
             self.out / f"policy_step{step:06d}.pt",
-            policy_payload(self.cfg, self.agent, self.detector, step),
+            policy_payload(self.cfg, self.agent, self.detector, step, self.buffer),
         )
 
     def _load_state(self, s: dict[str, Any]) -> None:
@@ -365,17 +411,16 @@ class LearnerService:
             while self.transitions < t.steps and not (stop is not None and stop.is_set()):
                 if not self._pull.poll(100, zmq.POLLIN):
                     continue
-                frames = self._pull.recv_multipart()
-                try:
-                    kind, _, tr = decode_robot_message(frames, self.expected)
-                except StreamError as exc:
-                    self.rejected += 1
-                    if self.last_rejection is None:
-                        print(f"drmpc learner: dropped a message: {exc}", file=sys.stderr)
-                    self.last_rejection = str(exc)
+                msg = self.inbox.read(self._pull.recv_multipart(copy=False))
+                if msg is None:
                     continue
+                kind, tr = msg
                 if tr is not None:
-                    self.add(tr)
+                    try:
+                        self.add(tr)
+                    except InvalidTransitionError as exc:
+                        self.inbox.refuse("invalid", str(exc))
+                        continue
                     if bar is not None:
                         bar.update(1)
                 elif kind == "sync":
@@ -393,8 +438,9 @@ class LearnerService:
         if self._logged != step:
             self._log(step)
         final = self.out / "final.pt"
-        save_checkpoint(final, policy_payload(self.cfg, self.agent, self.detector, step))
+        payload = policy_payload(self.cfg, self.agent, self.detector, step, self.buffer)
         self.publish()
+        save_checkpoint(final, self.gate.final_payload(payload, self.weights()))
         self.log.close()
         self._close()
         return final

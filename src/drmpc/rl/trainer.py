@@ -224,9 +224,18 @@ def learn(
 
 
 def policy_payload(
-    cfg: ExperimentConfig, agent: Agent, detector: KNNOODDetector | None, step: int
+    cfg: ExperimentConfig,
+    agent: Agent,
+    detector: KNNOODDetector | None,
+    step: int,
+    buffer: ReplayBuffer | None = None,
 ) -> dict[str, Any]:
-    """A policy checkpoint's content (what ``simulate``, ``evaluate`` and the controller load)."""
+    """A policy checkpoint's content (what ``simulate``, ``evaluate`` and the controller load).
+
+    A ``dr-mpc-ood`` policy needs an OOD index to load; before the detector's first refit
+    (a run shorter than ``ood.refit_every``) the index is fitted on ``buffer`` for the file
+    alone, leaving the training detector as it is.
+    """
     payload = {
         "kind": "policy",
         "model": cfg.train.model,
@@ -235,7 +244,12 @@ def policy_payload(
         "actor": agent.policy_state_dict(),
     }
     if detector is not None:
-        payload["ood"] = detector.state_dict()
+        ood = detector.state_dict()
+        if not ood and buffer is not None and len(buffer):
+            spare = KNNOODDetector(cfg.ood)
+            refit_ood(spare, agent, buffer)
+            ood = spare.state_dict()
+        payload["ood"] = ood
     return payload
 
 
@@ -362,7 +376,7 @@ class Trainer:
             torch.cuda.set_rng_state_all(s["cuda_rng"])
 
     def _policy_payload(self, step: int) -> dict[str, Any]:
-        return policy_payload(self.cfg, self.agent, self.detector, step)
+        return policy_payload(self.cfg, self.agent, self.detector, step, self.buffer)
 
     def save(self, step: int, snapshot_policy: bool = True) -> None:
         """Write the resumable checkpoint (and a policy snapshot) for ``step``."""

@@ -26,6 +26,12 @@ MAX_ARRAYS = 64
 """Most array frames a transition may carry (an observation has six keys, so 14 in all)."""
 
 
+MAX_HEADER_BYTES = 64 * 1024
+"""Largest JSON header read (a weights header, which holds the whole experiment config, has
+about 6 KB; a transition's about 2 KB). Longer headers are refused unread, and one nested
+too deeply for the JSON parser is refused too."""
+
+
 class StreamError(ValueError):
     """A message that does not follow the wire format (the reason is in the message)."""
 
@@ -86,10 +92,15 @@ class PolicyWeights:
 def _header(frames: list[bytes], kinds: tuple[str, ...]) -> dict[str, Any]:
     if not frames:
         raise StreamError("empty message")
+    raw = memoryview(frames[0])
+    if raw.nbytes > MAX_HEADER_BYTES:
+        raise StreamError(f"message header has {raw.nbytes} bytes, more than {MAX_HEADER_BYTES}")
     try:
-        head = json.loads(bytes(frames[0]).decode("utf-8"))
+        head = json.loads(raw.tobytes().decode("utf-8"))
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise StreamError(f"message header is not JSON ({type(exc).__name__})") from None
+    except RecursionError:
+        raise StreamError("message header is nested too deeply to read") from None
     if not isinstance(head, dict):
         raise StreamError("message header is not a JSON object")
     if head.get("protocol") != PROTOCOL:

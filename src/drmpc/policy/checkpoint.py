@@ -160,7 +160,8 @@ def load_policy_checkpoint(
 
     Raises:
         CheckpointError: missing, corrupt, not a policy checkpoint, an unknown model, an
-            unusable config, or weights that do not fit the network.
+            unusable config, weights that do not fit the network or hold NaN or infinity,
+            or a ``dr-mpc-ood`` policy without a valid (non-empty, finite) OOD index.
     """
     from drmpc.config_io import from_dict
     from drmpc.rl.agents import Agent, AgentConfig
@@ -188,6 +189,11 @@ def load_policy_checkpoint(
         raise CheckpointError(f"checkpoint {path} has an unusable config: {exc}") from exc
     if check is not None:
         check(obs, robot)
+    if kind == "dr-mpc-ood" and not data.get("ood"):
+        raise CheckpointError(
+            f"checkpoint {path} is a dr-mpc-ood policy without an OOD index (its 'ood' entry "
+            "is missing or empty); the safety pipeline cannot run without one"
+        )
     agent = Agent(kind, agent_cfg, obs, robot, torch.device(device), seed=0)
     detector = KNNOODDetector(ood_cfg) if kind == "dr-mpc-ood" else None
     apply_policy_weights(
@@ -231,8 +237,8 @@ def apply_policy_weights(
         source: what the weights came from, for error messages (``"checkpoint x.pt"``).
 
     Raises:
-        CheckpointError: weights that do not fit the network (names the tensors), or an
-            unusable OOD state.
+        CheckpointError: weights that do not fit the network or hold NaN or infinity (names
+            the tensors), or an unusable OOD state (empty vectors, NaN or infinity).
     """
     kind = agent.kind
     if not isinstance(actor, Mapping):
@@ -257,6 +263,8 @@ def apply_policy_weights(
             )
         elif not value.is_floating_point() and own[name].is_floating_point():
             problems.append(f"{name} has dtype {value.dtype}, the network's is {own[name].dtype}")
+        elif value.is_floating_point() and not bool(torch.isfinite(value).all()):
+            problems.append(f"{name} holds NaN or infinity")
     if problems:
         raise CheckpointError(
             f"{source} does not match the {kind} network: {'; '.join(problems[:4])}"
@@ -274,14 +282,22 @@ def _check_ood_state(ood: Any, dim: int, source: str) -> None:
     if not ood:
         return
     vectors, pair = ood.get("vectors"), ood.get("pair_distance")
-    if not (isinstance(vectors, np.ndarray) and vectors.ndim == 2 and vectors.shape[1] == dim):
+    if not (
+        isinstance(vectors, np.ndarray)
+        and vectors.ndim == 2
+        and vectors.shape[0] >= 1
+        and vectors.shape[1] == dim
+    ):
         shape = getattr(vectors, "shape", type(vectors).__name__)
         raise CheckpointError(
-            f"{source} has an unusable OOD state: vectors must be an (n, {dim}) array, got {shape}"
+            f"{source} has an unusable OOD state: vectors must be an (n >= 1, {dim}) array, "
+            f"got {shape}"
         )
-    if not isinstance(pair, (int, float)) or not math.isfinite(pair):
+    if vectors.dtype.kind not in "fiu" or not bool(np.isfinite(vectors).all()):
+        raise CheckpointError(f"{source} has an unusable OOD state: vectors hold NaN or infinity")
+    if isinstance(pair, bool) or not isinstance(pair, (int, float)) or not 0 <= pair < math.inf:
         raise CheckpointError(
-            f"{source} has an unusable OOD state: pair_distance must be a finite number"
+            f"{source} has an unusable OOD state: pair_distance must be a finite number >= 0"
         )
 
 

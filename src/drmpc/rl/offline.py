@@ -32,10 +32,11 @@ import torch
 
 from drmpc.config_io import from_dict, to_dict
 from drmpc.rl.agents import Agent
-from drmpc.rl.buffer import ReplayBuffer, observation_shapes
+from drmpc.rl.buffer import ReplayBuffer
 from drmpc.rl.io import MetricsLog, atomic_write_json, load_checkpoint, save_checkpoint
 from drmpc.rl.provenance import machine_changes, machine_info
 from drmpc.rl.trainer import ExperimentConfig, validate
+from drmpc.rl.validate import InvalidTransitionError, check_transition, transition_limits
 from drmpc.runtime.experience_log import load_transitions, read_metadata
 from drmpc.safety.ood import KNNOODDetector
 from drmpc.threads import configure_torch_threads
@@ -79,25 +80,23 @@ def fill_buffer(
 
     Raises:
         ValueError: no transitions, more than ``train.buffer_capacity``, or a transition
-            whose arrays do not fit the observation layout (file, index and key named).
+            whose arrays do not fit the observation layout or hold non-finite or physically
+            impossible values (:mod:`drmpc.rl.validate`; file, index, field and range named).
     """
-    shapes = observation_shapes(cfg.env.obs)
+    limits = transition_limits(cfg)
     transitions = []
     for p in paths:
         check_log_observations(p, cfg)
         for i, tr in enumerate(load_transitions(p)):
-            for side in ("obs", "next_obs"):
-                o = getattr(tr, side)
-                for key, (shape, _dtype) in shapes.items():
-                    if key not in o:
-                        raise ValueError(
-                            f"experience log {p}, transition {i}: {side} has no {key!r}"
-                        )
-                    if o[key].shape != shape:
-                        raise ValueError(
-                            f"experience log {p}, transition {i}: {side}[{key!r}] has shape "
-                            f"{o[key].shape}, the observation layout needs {shape}"
-                        )
+            try:
+                # The logged action is the executed one (the residual is derived below).
+                check_transition(
+                    limits, tr.obs, None, tr.reward, tr.next_obs, tr.terminated,
+                    executed_action=tr.action, cell=tr.cell,
+                    info={f"reward/{k}": v for k, v in tr.reward_terms.items()},
+                )  # fmt: skip
+            except InvalidTransitionError as exc:
+                raise ValueError(f"experience log {p}, transition {i}: {exc}") from None
             transitions.append(tr)
     if not transitions:
         raise ValueError(

@@ -195,10 +195,13 @@ def read_experience_log(path: str | Path) -> Iterator[tuple[str, float, dict[str
 
 
 def _observation(msg: Mapping[str, Any]) -> dict[str, np.ndarray]:
-    return {
-        k: np.asarray(v, dtype=np.int64 if k == "human_lengths" else np.float32)
-        for k, v in msg.items()
-    }
+    # null reads as NaN and numbers beyond float32 as infinities, which the training checks
+    # refuse by name (drmpc.rl.validate); no overflow warnings on the way.
+    with np.errstate(over="ignore", invalid="ignore"):
+        return {
+            k: np.asarray(v, dtype=np.int64 if k == "human_lengths" else np.float32)
+            for k, v in msg.items()
+        }
 
 
 def load_states(path: str | Path) -> list[dict[str, np.ndarray]]:
@@ -251,14 +254,26 @@ def load_transitions(path: str | Path) -> list[LoggedTransition]:
         missing = [k for k in TRANSITION_KEYS if k not in msg]
         if missing:
             raise ValueError(f"{where} has no field {missing[0]!r}")
+        for key in ("obs", "next_obs"):
+            if not isinstance(msg[key], Mapping):
+                raise ValueError(f"{where}: field {key} must be an object of arrays")
         try:
             action = np.asarray(msg["action"], dtype=np.float32).reshape(2)
-            reward = float(msg["reward"])
             obs, next_obs = _observation(msg["obs"]), _observation(msg["next_obs"])
-        except (TypeError, ValueError, AttributeError) as exc:
+        except (TypeError, ValueError, AttributeError, OverflowError) as exc:
             raise ValueError(f"{where} is malformed ({exc})") from exc
+        reward = _field_number(msg["reward"], f"{where}: field reward")
         if not (np.all(np.isfinite(action)) and np.isfinite(reward)):
             raise ValueError(f"{where} has a non-finite action or reward")
+        terms = msg.get("reward_terms") or {}
+        if not isinstance(terms, Mapping):
+            raise ValueError(
+                f"{where}: field reward_terms must be an object of numbers, "
+                f"got {type(terms).__name__}"
+            )
+        cell = msg.get("cell", -1)
+        if isinstance(cell, bool) or not isinstance(cell, int):
+            raise ValueError(f"{where}: field cell must be an integer, got {cell!r}")
         out.append(
             LoggedTransition(
                 t=t,
@@ -266,13 +281,33 @@ def load_transitions(path: str | Path) -> list[LoggedTransition]:
                 action=action,
                 reward=reward,
                 next_obs=next_obs,
-                terminated=bool(msg["terminated"]),
-                truncated=bool(msg.get("truncated", False)),
-                cell=int(msg.get("cell", -1)),
-                reward_terms={str(k): float(v) for k, v in (msg.get("reward_terms") or {}).items()},
+                terminated=_field_bool(msg["terminated"], f"{where}: field terminated"),
+                truncated=_field_bool(msg.get("truncated", False), f"{where}: field truncated"),
+                cell=cell,
+                reward_terms={
+                    str(k): _field_number(v, f"{where}: field reward_terms.{k}")
+                    for k, v in terms.items()
+                },
             )
         )
     return out
+
+
+def _field_bool(value: Any, where: str) -> bool:
+    """A JSON boolean (``"false"`` or ``0`` are not: they would read as true or be guesses)."""
+    if not isinstance(value, bool):
+        raise ValueError(f"{where} must be true or false, got {value!r:.40}")
+    return value
+
+
+def _field_number(value: Any, where: str) -> float:
+    """A JSON number (``null``, strings and booleans are not)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ValueError(f"{where} must be a number, got {value!r:.40}")
+    try:
+        return float(value)
+    except OverflowError:
+        raise ValueError(f"{where} is too large: {str(value)[:40]}") from None
 
 
 def read_metadata(path: str | Path) -> dict[str, str]:

@@ -67,8 +67,8 @@ class EpisodeRecord:
         human_raise: for an episode that ended in a safety-human raise, whose motion closed
             the gap: ``"stopped"`` (the robot at most :data:`STOPPED_SPEED` and the nearest
             person moving toward it: a replayed pedestrian walking into a robot that waits)
-            or ``"moving"`` (every other raise: the robot moved into the person); ``None``
-            for any other outcome.
+            or ``"moving"`` (every other raise: the robot faster than that, whichever way, or
+            the person not closing in); ``None`` for any other outcome.
     """
 
     scenario: str

@@ -26,7 +26,8 @@ from drmpc.experiments.stress import (
     eval_path,
     read_eval,
 )
-from drmpc.experiments.tables import LABELS, RATE, format_cell
+from drmpc.experiments.table_format import RATE, format_cell
+from drmpc.experiments.tables import LABELS
 
 METRICS: tuple[tuple[str, str], ...] = (
     ("sr", "SR ↑"),
@@ -76,7 +77,8 @@ LEGEND = (
     "SR: success rate; EDR: end-deviation rate; SHRR: safety-human raise rate (the paper's); "
     "SHRR stopped: raises at which the robot was (nearly) stopped, executed speed at most "
     "0.1 m/s, and the nearest person was moving toward it (a replayed pedestrian walking into "
-    "a waiting robot); SHRR moving: every other raise (the robot moved into the person); "
+    "a waiting robot); SHRR moving: every other raise (the robot faster than 0.1 m/s, "
+    "whichever way it drove, or the person not closing in); "
     "stopped + moving = SHRR; SCRR: safety-corridor raise rate; ATR: actuation termination "
     "rate; NNT: normalised navigation time over the successful episodes, seconds per metre "
     "of path (1.00: the whole path at 1 m/s); ↑ higher is better, ↓ lower is better; Seeds: "
@@ -274,7 +276,8 @@ def format_markdown(
         f"{episodes} episodes per policy and scenario, the same episodes for every policy "
         f"(evaluation seed {seed}), each policy in the package's default environment (the "
         "paper's settings) with the scenario's crowd; the learned DR-MPC w/ OOD rows fall back "
-        "on the heuristic's default commit rule."
+        "on the heuristic's default commit rule, except where a row names "
+        "heuristic.rule=nearest (the paper's rule)."
     )
     lines += ["", "Scenarios:", ""]
     lines += [f"- `{s}`: {SCENARIO_NOTES.get(s, 'a scenario file')}" for s in scenarios]

@@ -168,13 +168,9 @@ class PathCrowdEnv(gym.Env[Observation, np.ndarray]):
                 if hs.replay_offset is None
                 else ReplaySpec(source=str(hs.replay), offset=hs.replay_offset)
             )
+        arena = self.spec_scenario.arena_for_crowd()
         self.humans: HumanModel = make_human_model(
-            cfg.crowd,
-            self.spec_scenario.arena_for_crowd(),
-            static,
-            replay,
-            dt=cfg.robot.dt,
-            current_path=lambda: self.path,
+            cfg.crowd, arena, static, replay, dt=cfg.robot.dt, current_path=lambda: self.path
         )
         self._static_mask = np.zeros(self.humans.num_slots, dtype=bool)
         if static.shape[0]:
@@ -587,8 +583,7 @@ class PathCrowdEnv(gym.Env[Observation, np.ndarray]):
             self._episode = _Episode(leg=leg)
             self._place_robot_at_start()
             # A crowd mixture draws the next path's crowd (other models carry on).
-            robot_radius = self.config.robot.radius
-            if self.humans.new_traversal(self.np_random, self._pose[:2].copy(), robot_radius):
+            if self.humans.new_traversal(self.np_random, self._pose[:2], self.config.robot.radius):
                 self._observe_humans()
         else:
             self._episode = _Episode(leg=leg)

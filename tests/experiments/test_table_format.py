@@ -2,17 +2,14 @@
 
 import pytest
 
-from drmpc.experiments.tables import (
+from drmpc.experiments.table_format import (
     CVMM_LEGEND,
     LEGEND,
     RETURN_LEGEND,
-    TableRow,
     format_cell,
-    format_cvmm,
-    format_markdown,
-    format_returns,
     metric_bounds,
 )
+from drmpc.experiments.tables import TableRow, format_cvmm, format_markdown, format_returns
 
 
 def test_an_interval_inside_the_range_is_mean_plus_minus_half_width():

@@ -70,7 +70,8 @@ def cmd_stress(args: argparse.Namespace) -> int:
 def cmd_experiment(args: argparse.Namespace) -> int:
     """``drmpc experiment``: train, evaluate and tabulate a paper table's grid."""
     from drmpc.experiments.grid import run_grid, table_grid
-    from drmpc.experiments.tables import format_duration, write_tables
+    from drmpc.experiments.table_format import format_duration
+    from drmpc.experiments.tables import write_tables
 
     if args.table == "stress":
         return cmd_stress(args)
@@ -162,7 +163,7 @@ def print_grid_status(
 ) -> int:
     """Print each run of a grid with its state, time spent and time left."""
     from drmpc.experiments.grid import grid_status
-    from drmpc.experiments.tables import format_duration
+    from drmpc.experiments.table_format import format_duration
 
     rows = grid_status(specs, out, eval_episodes=episodes, baselines=baselines, reuse=reuse)
     complete = sum(r.state == "complete" for r in rows)

@@ -33,7 +33,7 @@ from drmpc.eval.runner import (
     run_episodes,
     summarise,
 )
-from drmpc.experiments.tables import RATE, format_cell
+from drmpc.experiments.table_format import RATE, format_cell
 from drmpc.rl.io import atomic_write_json, atomic_write_text, read_metrics
 
 EVAL_FILE = "screen_eval.json"

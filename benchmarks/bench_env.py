@@ -14,7 +14,8 @@ import numpy as np
 
 from drmpc.scenario.spec import HumansSpec, load_scenario
 from drmpc.sim.config import CrowdConfig, ObservationConfig
-from drmpc.sim.env import EnvConfig, PathCrowdEnv
+from drmpc.sim.env import PathCrowdEnv
+from drmpc.sim.env_config import EnvConfig
 
 
 def measure(count: int, with_mpc: bool, steps: int) -> tuple[float, float]:

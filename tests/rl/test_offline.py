@@ -14,7 +14,8 @@ from drmpc.runtime.experience_log import (
     read_metadata,
 )
 from drmpc.sim.config import ObservationConfig
-from drmpc.sim.env import EnvConfig, PathCrowdEnv
+from drmpc.sim.env import PathCrowdEnv
+from drmpc.sim.env_config import EnvConfig
 
 SCENARIO = "examples/scenarios/empty/line-up.yaml"
 

@@ -113,7 +113,7 @@ def test_config_saved_and_mismatch_rejected(tmp_path):
     saved = json.loads((tmp_path / "run/config.json").read_text())
     assert saved["train"]["steps"] == 30 and saved["agent"]["drmpc"]["beta_init"] == -0.8
     from drmpc.sim.config import ObservationConfig
-    from drmpc.sim.env import EnvConfig
+    from drmpc.sim.env_config import EnvConfig
 
     other = PathCrowdEnv("paper", EnvConfig(obs=ObservationConfig(nodes_ahead=10)))
     with pytest.raises(CheckpointError, match="obs"):

@@ -13,7 +13,8 @@ from drmpc.policies import make_policy
 from drmpc.safety.cvmm import cvmm_check
 from drmpc.safety.detour import DetourConfig, HeuristicOptions
 from drmpc.safety.heuristic import REFERENCE_BACKUP_ACTIONS, HeuristicConfig, HeuristicPolicy
-from drmpc.sim.env import EnvConfig, PathCrowdEnv
+from drmpc.sim.env import PathCrowdEnv
+from drmpc.sim.env_config import EnvConfig
 
 BACKUPS = np.array(REFERENCE_BACKUP_ACTIONS)
 

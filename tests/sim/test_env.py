@@ -131,7 +131,7 @@ def test_actuation_termination(empty_line):
 
 def test_timeout_truncates(empty_line):
     from drmpc.sim.config import TerminationConfig
-    from drmpc.sim.env import EnvConfig
+    from drmpc.sim.env_config import EnvConfig
 
     env = PathCrowdEnv(empty_line, EnvConfig(termination=TerminationConfig(max_episode_steps=5)))
     env.reset(seed=0)
@@ -201,7 +201,7 @@ def test_registered_with_gymnasium():
 
 def test_acceleration_limit_and_action_delay(empty_line):
     from drmpc.sim.config import RobotConfig
-    from drmpc.sim.env import EnvConfig
+    from drmpc.sim.env_config import EnvConfig
 
     env = PathCrowdEnv(empty_line, EnvConfig(robot=RobotConfig(max_linear_accel=0.8)))
     env.reset(seed=0)
@@ -236,7 +236,7 @@ def test_replay_scenario_runs():
 
 def test_perception_noise_misses_and_false_detections():
     from drmpc.sim.config import PerceptionConfig
-    from drmpc.sim.env import EnvConfig
+    from drmpc.sim.env_config import EnvConfig
 
     clean = PathCrowdEnv("paper")
     noisy = PathCrowdEnv(

@@ -37,7 +37,7 @@ def comma_list(text: str | None, option: str) -> list[str] | None:
 def env_config(args: argparse.Namespace) -> Any:
     """The ``EnvConfig`` that the ``--env.*`` options of a subcommand describe."""
     from drmpc.config_io import apply_overrides, overrides_from_args
-    from drmpc.sim.env import EnvConfig
+    from drmpc.sim.env_config import EnvConfig
 
     over = {k.removeprefix("env."): v for k, v in overrides_from_args(args).items()}
     return apply_overrides(EnvConfig(), over)

@@ -96,7 +96,7 @@ def run_policy(
     if log is not None:
         from drmpc.config_io import to_dict
         from drmpc.runtime.experience_log import ExperienceLogWriter
-        from drmpc.sim.env import EnvConfig
+        from drmpc.sim.env_config import EnvConfig
 
         cfg = env_config or EnvConfig()
         writer = ExperienceLogWriter(
@@ -279,7 +279,7 @@ def add_parsers(sub: Any, show_all: bool) -> None:
     )
     sim.set_defaults(func=cmd_simulate)
     from drmpc.config_io import add_config_arguments
-    from drmpc.sim.env import EnvConfig
+    from drmpc.sim.env_config import EnvConfig
 
     add_config_arguments(sim, EnvConfig, "env.", hidden=not show_all)
 

@@ -20,7 +20,8 @@ from drmpc.config_io import to_dict
 from drmpc.policies import make_policy
 from drmpc.rl.io import atomic_write_json
 from drmpc.rl.rolling import DEPART_TOLERANCE, Rolling
-from drmpc.sim.env import EnvConfig, PathCrowdEnv
+from drmpc.sim.env import PathCrowdEnv
+from drmpc.sim.env_config import EnvConfig
 from drmpc.sim.rewards import REWARD_TERMS
 
 REFERENCE_POLICIES = ("mpc", "heuristic")

@@ -123,7 +123,7 @@ def parse_policy(text: str) -> StressPolicy:
             line naming it).
     """
     from drmpc.config_io import apply_overrides
-    from drmpc.sim.env import EnvConfig
+    from drmpc.sim.env_config import EnvConfig
 
     base, extra = _split_overrides(text)
     if extra:
@@ -237,7 +237,8 @@ def evaluate(policy: StressPolicy, scenario: str, episodes: int, seed: int) -> d
     from drmpc.config_io import apply_overrides
     from drmpc.eval.runner import run_episodes, summarise
     from drmpc.policies import make_policy
-    from drmpc.sim.env import EnvConfig, PathCrowdEnv
+    from drmpc.sim.env import PathCrowdEnv
+    from drmpc.sim.env_config import EnvConfig
 
     env = PathCrowdEnv(scenario, apply_overrides(EnvConfig(), dict(policy.overrides)))
     records = run_episodes(env, make_policy(policy.policy, env), episodes, seed)

@@ -44,7 +44,8 @@ from drmpc.rl.provenance import machine_changes, machine_info
 from drmpc.rl.rolling import CVMM_COUNTS, DEPART_TOLERANCE, Rolling
 from drmpc.safety.ood import KNNOODDetector, OODConfig
 from drmpc.safety.shield import SafetyShield, ShieldOutcome, make_heuristic, threshold_progress
-from drmpc.sim.env import OUTCOMES, EnvConfig, PathCrowdEnv
+from drmpc.sim.env import PathCrowdEnv
+from drmpc.sim.env_config import OUTCOMES, EnvConfig
 from drmpc.sim.rewards import REWARD_TERMS
 from drmpc.sim.snapshot import restore, snapshot
 from drmpc.threads import configure_torch_threads

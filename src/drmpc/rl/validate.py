@@ -45,7 +45,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from drmpc.sim.env import OUTCOMES
+from drmpc.sim.env_config import OUTCOMES
 
 POSITION_LIMIT = 1e4
 """Metres: the largest position an observation may hold (the observation space's bound)."""

@@ -11,7 +11,6 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections import deque
-from dataclasses import dataclass, field
 from typing import Any
 
 import gymnasium as gym
@@ -20,19 +19,14 @@ from gymnasium import spaces
 from numpy.typing import NDArray
 
 from drmpc.control.mpc import MPCTracker
-from drmpc.control.mpc_config import MPCConfig, MPCResult
+from drmpc.control.mpc_config import MPCResult
 from drmpc.obs.builder import Observation, ObservationBuilder, observation_space
-from drmpc.safety.detour import HeuristicOptions
 from drmpc.scenario.path import Localisation, Path
 from drmpc.scenario.spec import ScenarioSpec, load_scenario
 from drmpc.sim.config import (
-    CrowdConfig,
-    ObservationConfig,
     PerceptionConfig,
-    RewardConfig,
-    RobotConfig,
-    TerminationConfig,
 )
+from drmpc.sim.env_config import EnvConfig, _Episode
 from drmpc.sim.geometry import unicycle_arc_scalar, wrap_scalar
 from drmpc.sim.humans import make_human_model
 from drmpc.sim.humans.base import HumanModel, HumanPlan
@@ -46,60 +40,6 @@ from drmpc.sim.rewards import (
 )
 
 FloatArray = NDArray[np.float64]
-
-OUTCOMES = ("success", "end_deviation", "safety_human", "safety_corridor", "actuation", "timeout")
-"""Every episode ends in exactly one of these (``timeout`` only on truncation)."""
-
-
-@dataclass(frozen=True)
-class EnvConfig:
-    """Everything the environment needs; composed of the components' configs.
-
-    Attributes:
-        robot: the unicycle robot.
-        crowd: the simulated humans; a scenario's ``humans`` entry overrides count and model.
-        obs: the state construction.
-        perception: noisy, missed and false people detections (off by default).
-        reward: reward scales.
-        termination: terminal thresholds.
-        mpc: the MPC path tracker that provides ``mpc_actions``.
-        heuristic: the heuristic policy's rule (the ``heuristic`` baseline and the
-            ``dr-mpc-ood`` fallback built for this environment).
-        mpc_in_observation: solve the MPC every step for ``mpc_actions`` (needed by every
-            policy of the package; off only to use the bare simulator, then zeros).
-        node_spacing: path node spacing in metres (ref: 0.2).
-        max_recovery_steps: scripted soft-reset steps before the robot is placed on the path
-            at the nearest clear point instead (not in the paper; ref recovers by script).
-        trail_length: steps of trail drawn for the robot and the humans when rendering.
-        render_size: rendered frame size in pixels (width, height).
-    """
-
-    robot: RobotConfig = field(default_factory=RobotConfig)
-    crowd: CrowdConfig = field(default_factory=CrowdConfig)
-    obs: ObservationConfig = field(default_factory=ObservationConfig)
-    perception: PerceptionConfig = field(default_factory=PerceptionConfig)
-    reward: RewardConfig = field(default_factory=RewardConfig)
-    termination: TerminationConfig = field(default_factory=TerminationConfig)
-    mpc: MPCConfig = field(default_factory=MPCConfig)
-    heuristic: HeuristicOptions = field(default_factory=HeuristicOptions)
-    mpc_in_observation: bool = True
-    node_spacing: float = 0.2
-    max_recovery_steps: int = 40
-    trail_length: int = 24
-    render_size: tuple[int, int] = (480, 480)
-
-
-@dataclass
-class _Episode:
-    """Bookkeeping of the current traversal."""
-
-    leg: int = 0
-    steps: int = 0
-    start_s: float = 0.0
-    reward: float = 0.0
-    outcome: str | None = None
-    deviation_sum: float = 0.0
-    disturbance_sum: float = 0.0
 
 
 class PathCrowdEnv(gym.Env[Observation, np.ndarray]):
@@ -649,4 +589,3 @@ class PathCrowdEnv(gym.Env[Observation, np.ndarray]):
                 self._loc = path.localise(self._pose[:2], hint_s=s)
                 self._s = self._loc.s
                 return
-        # Nowhere clear: stay put; the next step reports the raise again.

@@ -174,7 +174,8 @@ def _evaluate(policy: str, env_cfg: dict[str, Any], meta: Mapping[str, Any]) -> 
     from drmpc.config_io import from_dict
     from drmpc.eval.runner import run_episodes, summarise_by_scenario
     from drmpc.policies import make_policy
-    from drmpc.sim.env import EnvConfig, PathCrowdEnv
+    from drmpc.sim.env import PathCrowdEnv
+    from drmpc.sim.env_config import EnvConfig
 
     env = PathCrowdEnv(meta["scenario"], from_dict(EnvConfig, env_cfg))
     pol = make_policy(policy, env)

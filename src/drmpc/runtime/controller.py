@@ -144,7 +144,7 @@ class Controller:
         self.mpc = MPCTracker(self._cfg.mpc, r)
         self.builder = ObservationBuilder(self._cfg.obs, r, c.max_tracked_people)
         self._path, self._corridor_width = make_path(path, corridor_width, self._cfg.node_spacing)
-        self._heuristic = self._make_heuristic()
+        self._set_heuristic()
         self._slot_token = np.full(c.max_tracked_people, -1, dtype=np.int64)
         self._slot_of: dict[int, int] = {}
         self._next_token = 0
@@ -263,7 +263,7 @@ class Controller:
         if width is None and not isinstance(path, (str, os.PathLike)):
             width = self._corridor_width
         self._path, self._corridor_width = make_path(path, width, self._cfg.node_spacing)
-        self._heuristic = self._make_heuristic()
+        self._set_heuristic()
         self.reset(s_hint)
 
     def load_weights(self, weights: PolicyWeights) -> None:
@@ -376,6 +376,12 @@ class Controller:
         return self._step(t, p, vel, rows, stamp, gap, t0)
 
     # ------------------------------------------------------------------ internals
+    def _set_heuristic(self) -> None:
+        """Build the heuristic (and the safety step around it) for the current path."""
+        self._heuristic = self._make_heuristic()
+        detector = self._checkpoint.detector if self._checkpoint is not None else None
+        self._shield = SafetyShield(detector, self._heuristic)
+
     def _make_heuristic(self) -> HeuristicPolicy | None:
         needs = self.policy_name == "heuristic" or (
             self._checkpoint is not None and self._checkpoint.detector is not None
@@ -541,9 +547,7 @@ class Controller:
             # Deterministic: the threshold at its end-of-training scale, as LearnedPolicy
             # uses; exploring: the trainer's schedule at this data step.
             progress = threshold_progress(step, self.total_steps if explore else None)
-            out = SafetyShield(ck.detector, self._heuristic).step(
-                obs, action, d.embedding, progress, a_mpc
-            )
+            out = self._shield.step(obs, action, d.embedding, progress, a_mpc)
             action, overridden = out.action, out.overridden
             record["ood"] = not out.in_distribution
             record["overridden"] = overridden

@@ -34,8 +34,8 @@ import time  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
+from drmpc.core.geometry import unicycle_arc_scalar  # noqa: E402
 from drmpc.runtime import Controller, ControllerConfig  # noqa: E402
-from drmpc.sim.geometry import unicycle_arc_scalar  # noqa: E402
 
 WARMUP = 20
 TARGET_P99_MS = 5.0

@@ -12,10 +12,10 @@ import time
 
 import numpy as np
 
+from drmpc.core.config import CrowdConfig, ObservationConfig
+from drmpc.env.config import EnvConfig
+from drmpc.env.crowd_env import PathCrowdEnv
 from drmpc.scenario.spec import HumansSpec, load_scenario
-from drmpc.sim.config import CrowdConfig, ObservationConfig
-from drmpc.sim.env import PathCrowdEnv
-from drmpc.sim.env_config import EnvConfig
 
 
 def measure(count: int, with_mpc: bool, steps: int) -> tuple[float, float]:

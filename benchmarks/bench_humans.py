@@ -13,8 +13,9 @@ import time
 
 import numpy as np
 
-from drmpc.sim.config import CrowdConfig
-from drmpc.sim.humans import Arena, make_human_model
+from drmpc.core.config import CrowdConfig
+from drmpc.scenario.arena import Arena
+from drmpc.sim.humans import make_human_model
 
 SIZES = (6, 20, 50)
 # Spawn radius per crowd size: the paper's 5 m for its 6 humans, then growing with the

@@ -26,9 +26,9 @@ import numpy as np  # noqa: E402
 
 from drmpc.control.mpc import MPCTracker  # noqa: E402
 from drmpc.control.mpc_config import MPCConfig  # noqa: E402
+from drmpc.core.config import RobotConfig  # noqa: E402
+from drmpc.core.geometry import unicycle_arc, wrap_scalar  # noqa: E402
 from drmpc.scenario.path import Path  # noqa: E402
-from drmpc.sim.config import RobotConfig  # noqa: E402
-from drmpc.sim.geometry import unicycle_arc, wrap_scalar  # noqa: E402
 
 DT = 0.25
 

@@ -23,7 +23,7 @@ import statistics
 import sys
 from pathlib import Path
 
-from drmpc.rl.io import read_metrics
+from drmpc.core.files import read_metrics
 
 
 def _span(text: str) -> tuple[int, int]:

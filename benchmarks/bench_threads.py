@@ -41,8 +41,8 @@ import drmpc  # applies the package's OpenMP defaults unless the environment set
 import numpy as np, torch
 from drmpc.rl.agents import AgentConfig, Agent
 from drmpc.rl.buffer import ReplayBuffer, synthetic_observations
-from drmpc.sim.config import ObservationConfig, RobotConfig
-from drmpc.threads import configure_torch_threads
+from drmpc.core.config import ObservationConfig, RobotConfig
+from drmpc.policy.threads import configure_torch_threads
 if threads == "auto":
     configure_torch_threads(0)
 elif threads != "torch-default":

@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from drmpc.core.config import ObservationConfig
 from drmpc.policy.networks import (
     DRMPCActor,
     DRMPCCritic,
@@ -40,7 +41,6 @@ from drmpc.policy.networks import (
 )
 from drmpc.rl.buffer import ReplayBuffer, TorchBatch, batch_to_torch, synthetic_observations
 from drmpc.rl.dsac import DSACConfig, DSACLearner
-from drmpc.sim.config import ObservationConfig
 
 
 def make_buffer(obs: ObservationConfig, n: int, humans: str, seed: int) -> ReplayBuffer:

@@ -28,7 +28,7 @@ import numpy as np
 from drmpc.eval.runner import run_episodes, summarise
 from drmpc.policy.checkpoint import CheckpointError, load_policy
 from drmpc.safety.shield import SafetyShield
-from drmpc.sim.env import PathCrowdEnv
+from drmpc.env.crowd_env import PathCrowdEnv
 
 STATIC = Path(__file__).resolve().parent / "scenarios" / "line-up-static.yaml"
 NEAR = 1.5

@@ -7,7 +7,7 @@ soft actor-critic policy that learns when and how far to depart from it around p
 
 from gymnasium.envs.registration import register as _register
 
-from drmpc.threads import set_omp_defaults as _set_omp_defaults
+from drmpc.core.threads import set_omp_defaults as _set_omp_defaults
 
 __version__ = "0.1.0"
 
@@ -16,4 +16,4 @@ _set_omp_defaults()
 
 # Registered on import so that ``gymnasium.make("drmpc/PathCrowd-v0")`` works after
 # ``import drmpc``; the entry point is resolved lazily.
-_register(id="drmpc/PathCrowd-v0", entry_point="drmpc.sim.env:PathCrowdEnv")
+_register(id="drmpc/PathCrowd-v0", entry_point="drmpc.env.crowd_env:PathCrowdEnv")

@@ -10,9 +10,9 @@ import pytest
 
 from drmpc.control.mpc import MPCTracker
 from drmpc.control.mpc_config import MPCConfig, MPCResult
+from drmpc.core.config import RobotConfig
+from drmpc.core.geometry import unicycle_arc, wrap_scalar
 from drmpc.scenario.path import Path
-from drmpc.sim.config import RobotConfig
-from drmpc.sim.geometry import unicycle_arc, wrap_scalar
 
 DT = 0.25
 GOAL_RADIUS = 0.3  # env success region (TerminationConfig.goal_radius)
@@ -562,7 +562,7 @@ def test_random_paths_are_completed() -> None:
 
 
 def test_reset_tracker_plans_exactly_like_a_new_one():
-    from drmpc.sim.geometry import unicycle_arc as arc
+    from drmpc.core.geometry import unicycle_arc as arc
 
     path = Path([[0.0, 0.0], [4.0, 0.0], [6.0, 2.0], [6.0, 6.0]])
 

@@ -196,7 +196,7 @@ def test_reference_curve_matches_the_trainer_records_and_levels(tmp_path):
     assert reference_curve("mpc", 60, seed=3, window=20, log_every=20) == recs
     cfg = ExperimentConfig(train=TrainConfig(seed=3, window=20))
     (tmp_path / "run").mkdir()
-    from drmpc.config_io import to_dict
+    from drmpc.core.config_io import to_dict
 
     (tmp_path / "run/config.json").write_text(json.dumps(to_dict(cfg)))
     levels = reference_levels([tmp_path / "run"], ["mpc"], steps=60)

@@ -6,6 +6,8 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+from drmpc.env.crowd_env import PathCrowdEnv
+from drmpc.eval.policies import make_policy
 from drmpc.eval.runner import (
     STOPPED_SPEED,
     EpisodeRecord,
@@ -13,8 +15,6 @@ from drmpc.eval.runner import (
     run_episodes,
     summarise,
 )
-from drmpc.policies import make_policy
-from drmpc.sim.env import PathCrowdEnv
 
 
 def scene(person_xy, person_velocity, robot_xy=(0.0, 0.0)):

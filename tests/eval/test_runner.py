@@ -157,9 +157,9 @@ def test_paired_difference_by_hand():
 
 
 def test_an_episode_is_the_same_alone_or_after_others():
+    from drmpc.env.crowd_env import PathCrowdEnv
+    from drmpc.eval.policies import make_policy
     from drmpc.eval.runner import run_episode, run_episodes
-    from drmpc.policies import make_policy
-    from drmpc.sim.env import PathCrowdEnv
 
     env = PathCrowdEnv("paper")
     seq = run_episodes(env, make_policy("heuristic", env), 3, seed=4)
@@ -171,7 +171,7 @@ def test_an_episode_is_the_same_alone_or_after_others():
 def test_list_options_from_the_command_line():
     import argparse
 
-    from drmpc.config_io import add_config_arguments, apply_overrides, overrides_from_args
+    from drmpc.core.config_io import add_config_arguments, apply_overrides, overrides_from_args
     from drmpc.rl.agents import AgentConfig
 
     parser = argparse.ArgumentParser()

@@ -6,7 +6,9 @@ import sys
 import pytest
 
 from drmpc.cli import main, print_grid_status
-from drmpc.config_io import to_dict
+from drmpc.core.config import RewardConfig
+from drmpc.core.config_io import to_dict
+from drmpc.core.files import read_metrics
 from drmpc.experiments.grid import (
     ABLATIONS,
     PACE_MIN_FRACTION,
@@ -20,10 +22,9 @@ from drmpc.experiments.grid import (
     table_grid,
 )
 from drmpc.experiments.tables import collect_rows, format_markdown, write_tables
-from drmpc.rl.io import load_checkpoint, read_metrics, save_checkpoint
+from drmpc.policy.store import load_checkpoint, save_checkpoint
 from drmpc.rl.provenance import machine_info
 from drmpc.rl.trainer import ExperimentConfig, Trainer
-from drmpc.sim.config import RewardConfig
 
 # Tiny runs: a few updates on small batches, a checkpoint half way, no TensorBoard.
 FAST = {

@@ -7,8 +7,8 @@ import pytest
 from test_grid import FAST, STEPS  # tests/experiments is on sys.path (pytest's rootdir mode)
 
 from drmpc.cli import main
+from drmpc.core.files import read_metrics
 from drmpc.experiments.grid import RunSpec, run_grid, spec_config, table1_grid
-from drmpc.rl.io import read_metrics
 from drmpc.rl.trainer import Trainer
 
 SPECS = table1_grid(1, STEPS, ["drl", "dr-mpc-ood"])

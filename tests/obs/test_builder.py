@@ -1,9 +1,9 @@
 import numpy as np
 import pytest
 
+from drmpc.core.config import ObservationConfig, RobotConfig
 from drmpc.obs.builder import ObservationBuilder, observation_space
 from drmpc.scenario.path import Path
-from drmpc.sim.config import ObservationConfig, RobotConfig
 
 ROBOT = RobotConfig()
 

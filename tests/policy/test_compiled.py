@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 import torch
 
+from drmpc.core.config import ObservationConfig, RobotConfig
 from drmpc.policy.networks import (
     DRMPCActor,
     DRMPCCritic,
@@ -14,7 +15,6 @@ from drmpc.policy.networks import (
 from drmpc.rl.agents import Agent, AgentConfig
 from drmpc.rl.buffer import synthetic_observations
 from drmpc.runtime import ControllerConfig
-from drmpc.sim.config import ObservationConfig, RobotConfig
 
 OBS = ObservationConfig()
 

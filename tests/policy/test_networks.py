@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 import torch
 
+from drmpc.core.config import ObservationConfig, RobotConfig
 from drmpc.policy.config import ActionCellsConfig, DRMPCConfig, NetworkConfig
 from drmpc.policy.networks import (
     DRMPCActor,
@@ -19,7 +20,6 @@ from drmpc.policy.networks.actor import squashed_gaussian_log_prob
 from drmpc.policy.networks.inputs import _gru_plan
 from drmpc.policy.networks.kernels import _EnsembleGRUFunction, _SlotAttention
 from drmpc.rl.buffer import synthetic_observations
-from drmpc.sim.config import ObservationConfig, RobotConfig
 
 OBS = ObservationConfig()
 C = ActionCellsConfig().num_cells
@@ -441,10 +441,10 @@ def test_critic_that_sees_mpc_depends_on_the_mpc_actions():
     import numpy as np
     import torch
 
+    from drmpc.core.config import ObservationConfig
     from drmpc.policy.config import NetworkConfig
     from drmpc.policy.networks import DRMPCCritic, obs_to_tensors
     from drmpc.rl.buffer import synthetic_observations
-    from drmpc.sim.config import ObservationConfig
 
     torch.manual_seed(0)
     obs = obs_to_tensors(

@@ -5,14 +5,9 @@ import numpy as np
 import pytest
 import torch
 
-from drmpc.rl.buffer import (
-    DEFAULT_CAPACITY,
-    ReplayBuffer,
-    batch_to_torch,
-    observation_shapes,
-    synthetic_observations,
-)
-from drmpc.sim.config import ObservationConfig
+from drmpc.core.config import ObservationConfig
+from drmpc.obs.builder import observation_shapes
+from drmpc.rl.buffer import DEFAULT_CAPACITY, ReplayBuffer, batch_to_torch, synthetic_observations
 
 OBS = ObservationConfig()
 

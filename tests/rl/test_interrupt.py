@@ -8,7 +8,8 @@ import time
 
 import pytest
 
-from drmpc.rl.io import load_checkpoint, read_metrics
+from drmpc.core.files import read_metrics
+from drmpc.policy.store import load_checkpoint
 from drmpc.rl.trainer import ExperimentConfig, Trainer
 
 

@@ -5,11 +5,11 @@ import numpy as np
 import pytest
 import torch
 
+from drmpc.core.config import ObservationConfig
 from drmpc.policy.networks import DRMPCActor, DRMPCCritic, NaiveDRLActor, ResidualDRLActor
 from drmpc.rl import losses
 from drmpc.rl.buffer import ReplayBuffer, batch_to_torch, synthetic_observations
 from drmpc.rl.dsac import DSACConfig, DSACLearner, SACLearner
-from drmpc.sim.config import ObservationConfig
 
 
 def t(*values):

@@ -5,7 +5,11 @@ import pytest
 import torch
 
 from drmpc.cli import main
-from drmpc.rl.io import load_checkpoint, read_metrics, save_checkpoint
+from drmpc.core.config import ObservationConfig
+from drmpc.core.files import read_metrics
+from drmpc.env.config import EnvConfig
+from drmpc.env.crowd_env import PathCrowdEnv
+from drmpc.policy.store import load_checkpoint, save_checkpoint
 from drmpc.rl.offline import OfflineTrainer, fill_buffer
 from drmpc.rl.trainer import ExperimentConfig, TrainConfig
 from drmpc.runtime.experience_log import (
@@ -13,9 +17,6 @@ from drmpc.runtime.experience_log import (
     load_transitions,
     read_metadata,
 )
-from drmpc.sim.config import ObservationConfig
-from drmpc.sim.env import PathCrowdEnv
-from drmpc.sim.env_config import EnvConfig
 
 SCENARIO = "examples/scenarios/empty/line-up.yaml"
 

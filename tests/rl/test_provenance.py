@@ -3,7 +3,7 @@ import json
 import torch
 
 from drmpc.cli import main
-from drmpc.rl.io import load_checkpoint, save_checkpoint
+from drmpc.policy.store import load_checkpoint, save_checkpoint
 from drmpc.rl.provenance import NUMERIC_FIELDS, _cpuinfo, machine_changes, machine_info
 from drmpc.rl.trainer import ExperimentConfig, TrainConfig, Trainer
 

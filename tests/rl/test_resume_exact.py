@@ -17,7 +17,8 @@ import numpy as np
 import pytest
 import torch
 
-from drmpc.rl.io import load_checkpoint, read_metrics
+from drmpc.core.files import read_metrics
+from drmpc.policy.store import load_checkpoint
 from drmpc.rl.trainer import ExperimentConfig, TrainConfig, Trainer
 from drmpc.safety.ood import OODConfig
 

@@ -5,10 +5,11 @@ import numpy as np
 import pytest
 import torch
 
-from drmpc.policies import make_policy
-from drmpc.rl.io import CheckpointError, load_checkpoint, read_metrics
+from drmpc.core.files import CheckpointError, read_metrics
+from drmpc.env.crowd_env import PathCrowdEnv
+from drmpc.eval.policies import make_policy
+from drmpc.policy.store import load_checkpoint
 from drmpc.rl.trainer import ExperimentConfig, TrainConfig, Trainer
-from drmpc.sim.env import PathCrowdEnv
 
 
 def small(model="dr-mpc", steps=120, **kw):
@@ -112,8 +113,8 @@ def test_config_saved_and_mismatch_rejected(tmp_path):
     final = Trainer(cfg, tmp_path / "run", progress=False).run()
     saved = json.loads((tmp_path / "run/config.json").read_text())
     assert saved["train"]["steps"] == 30 and saved["agent"]["drmpc"]["beta_init"] == -0.8
-    from drmpc.sim.config import ObservationConfig
-    from drmpc.sim.env_config import EnvConfig
+    from drmpc.core.config import ObservationConfig
+    from drmpc.env.config import EnvConfig
 
     other = PathCrowdEnv("paper", EnvConfig(obs=ObservationConfig(nodes_ahead=10)))
     with pytest.raises(CheckpointError, match="obs"):
@@ -264,7 +265,7 @@ def test_first_records_come_before_log_every(tmp_path):
 
 
 def test_default_threads_is_one_intra_op_thread(tmp_path):
-    from drmpc.threads import resolve_threads
+    from drmpc.core.threads import resolve_threads
 
     before = torch.get_num_threads()
     try:

@@ -3,7 +3,7 @@
 ``drmpc train --from-log`` refuses, in one line with exit status 2, logs holding NaN,
 ``null``, huge positions or a 1e308 reward, ``reward_terms`` as a list or ``terminated`` as
 a string; checkpoints with NaN weights or a ``dr-mpc-ood`` policy without a valid OOD index
-are refused at load with a one-line :class:`~drmpc.rl.io.CheckpointError`.
+are refused at load with a one-line :class:`~drmpc.core.files.CheckpointError`.
 """
 
 from __future__ import annotations
@@ -17,11 +17,12 @@ import torch
 from mcap.writer import Writer
 
 from drmpc.cli import main
+from drmpc.core.files import CheckpointError
+from drmpc.env.crowd_env import PathCrowdEnv
 from drmpc.policy.checkpoint import load_policy_checkpoint
-from drmpc.rl.io import CheckpointError, load_checkpoint, save_checkpoint
+from drmpc.policy.store import load_checkpoint, save_checkpoint
 from drmpc.rl.trainer import ExperimentConfig, TrainConfig, Trainer
 from drmpc.runtime.experience_log import ExperienceLogWriter, load_transitions
-from drmpc.sim.env import PathCrowdEnv
 
 SCENARIO = "examples/scenarios/empty/line-up.yaml"
 

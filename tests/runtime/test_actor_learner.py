@@ -11,11 +11,14 @@ import numpy as np
 import pytest
 import torch
 
-from drmpc.config_io import to_dict
+from drmpc.core.config import ObservationConfig
+from drmpc.core.config_io import to_dict
+from drmpc.core.files import CheckpointError, read_metrics
+from drmpc.obs.builder import observation_shapes
 from drmpc.policy.checkpoint import load_policy_checkpoint
+from drmpc.policy.store import save_checkpoint
 from drmpc.rl.agents import make_agent
-from drmpc.rl.buffer import observation_shapes, synthetic_observations
-from drmpc.rl.io import CheckpointError, read_metrics, save_checkpoint
+from drmpc.rl.buffer import synthetic_observations
 from drmpc.rl.trainer import ExperimentConfig, TrainConfig, policy_payload
 from drmpc.runtime import Controller
 from drmpc.runtime.streaming import RobotLink, StreamConfig, endpoints
@@ -31,7 +34,6 @@ from drmpc.runtime.wire import (
     encode_weights,
 )
 from drmpc.safety.ood import KNNOODDetector
-from drmpc.sim.config import ObservationConfig
 
 SHAPES = observation_shapes(ObservationConfig())
 
@@ -289,7 +291,7 @@ def test_controller_swaps_weights(tmp_path):
 
 
 def _tiny_learner_cfg():
-    from drmpc.config_io import apply_overrides
+    from drmpc.core.config_io import apply_overrides
 
     cfg = ExperimentConfig(train=TrainConfig(model="dr-mpc-ood", steps=20, seed=3))
     return apply_overrides(

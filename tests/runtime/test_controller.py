@@ -5,15 +5,15 @@ import math
 import numpy as np
 import pytest
 
-from drmpc.policies import make_policy
-from drmpc.rl.io import CheckpointError
+from drmpc.core.config import ObservationConfig, RobotConfig
+from drmpc.core.files import CheckpointError
+from drmpc.env.crowd_env import PathCrowdEnv
+from drmpc.eval.policies import make_policy
 from drmpc.rl.trainer import ExperimentConfig, TrainConfig, Trainer
 from drmpc.runtime import Command, Controller, ControllerConfig
 from drmpc.runtime.command import MODES
 from drmpc.runtime.controller import load_checkpoint_policy
 from drmpc.scenario.path import Path
-from drmpc.sim.config import ObservationConfig, RobotConfig
-from drmpc.sim.env import PathCrowdEnv
 
 DT = 0.25
 LINE = [[0.0, 0.0], [10.0, 0.0]]
@@ -322,7 +322,7 @@ def test_runtime_never_imports_the_simulator(checkpoint):
         "from drmpc.runtime import Controller\n"
         f"c = Controller({checkpoint!r}, [[0, 0], [5, 0]])\n"
         "c.tick(0.0, (0, 0, 0), (0, 0), [(1, 2.0, 0.5)])\n"
-        "bad = [m for m in sys.modules if m in ('drmpc.sim.env', 'drmpc.rl.trainer')]\n"
+        "bad = [m for m in sys.modules if m in ('drmpc.env.crowd_env', 'drmpc.rl.trainer')]\n"
         "assert not bad, bad\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True, timeout=120)

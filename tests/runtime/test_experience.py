@@ -11,10 +11,12 @@ import numpy as np
 import pytest
 import torch
 
-from drmpc.config_io import to_dict
+from drmpc.core.config_io import to_dict
+from drmpc.core.geometry import wrap_scalar
+from drmpc.env.crowd_env import PathCrowdEnv
 from drmpc.policy.checkpoint import load_policy_checkpoint
+from drmpc.policy.store import save_checkpoint
 from drmpc.rl.agents import make_agent
-from drmpc.rl.io import save_checkpoint
 from drmpc.rl.trainer import (
     ExperimentConfig,
     TrainConfig,
@@ -28,8 +30,6 @@ from drmpc.runtime.learning import RobotLearner
 from drmpc.runtime.wire import PolicyWeights
 from drmpc.safety.ood import KNNOODDetector
 from drmpc.safety.shield import SafetyShield, make_heuristic
-from drmpc.sim.env import PathCrowdEnv
-from drmpc.sim.geometry import wrap_scalar
 
 DT = 0.25
 LINE = [[0.0, 0.0], [10.0, 0.0]]
@@ -384,11 +384,11 @@ def test_experience_module_is_numpy_only():
             imported |= {a.name for a in node.names}
         elif isinstance(node, ast.ImportFrom) and node.col_offset == 0:
             imported.add(node.module or "")
-    assert not {m for m in imported if m.startswith(("torch", "drmpc.sim.env", "drmpc.rl"))}
+    assert not {m for m in imported if m.startswith(("torch", "drmpc.env.crowd_env", "drmpc.rl"))}
     code = (
         "import sys\n"
         "import drmpc.runtime.learning, drmpc.runtime.experience\n"
-        "bad = [m for m in sys.modules if m in ('drmpc.sim.env', 'drmpc.rl.trainer')]\n"
+        "bad = [m for m in sys.modules if m in ('drmpc.env.crowd_env', 'drmpc.rl.trainer')]\n"
         "assert not bad, bad\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True, timeout=120)
@@ -399,7 +399,7 @@ def test_robot_learner_over_a_real_link_to_a_learner(tmp_path):
     against a learner service over ZeroMQ; the simulator only plays the world."""
     import threading
 
-    from drmpc.config_io import apply_overrides
+    from drmpc.core.config_io import apply_overrides
     from drmpc.rl.remote import LearnerConfig, LearnerService
     from drmpc.runtime.streaming import RobotLink
 

@@ -20,8 +20,8 @@ import pytest
 import torch
 import zmq
 
-from drmpc.config_io import apply_overrides
-from drmpc.rl.io import read_metrics
+from drmpc.core.config_io import apply_overrides
+from drmpc.core.files import read_metrics
 from drmpc.rl.remote import LearnerConfig, LearnerService
 from drmpc.rl.trainer import ExperimentConfig, TrainConfig
 from drmpc.rl.validate import (

@@ -2,6 +2,8 @@ import numpy as np
 import pytest
 from _obs import DT, H, make_obs, walker  # noqa: E402, F401
 
+from drmpc.core.config import TerminationConfig
+from drmpc.core.geometry import unicycle_arc
 from drmpc.safety.cvmm import (
     CVMMConfig,
     cvmm_check,
@@ -10,8 +12,6 @@ from drmpc.safety.cvmm import (
     distance_to_polyline,
     robot_rollout,
 )
-from drmpc.sim.config import TerminationConfig
-from drmpc.sim.geometry import unicycle_arc
 
 STRAIGHT = (1.0, 0.0)
 STOP = (0.0, 0.0)

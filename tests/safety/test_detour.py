@@ -7,14 +7,14 @@ import pytest
 from _obs import H, make_obs, walker  # noqa: E402
 
 from drmpc.cli import main
-from drmpc.config_io import apply_overrides
+from drmpc.core.config_io import apply_overrides
+from drmpc.env.config import EnvConfig
+from drmpc.env.crowd_env import PathCrowdEnv
+from drmpc.eval.policies import make_policy
 from drmpc.eval.runner import evaluation_seeds
-from drmpc.policies import make_policy
 from drmpc.safety.cvmm import cvmm_check
 from drmpc.safety.detour import DetourConfig, HeuristicOptions
 from drmpc.safety.heuristic import REFERENCE_BACKUP_ACTIONS, HeuristicConfig, HeuristicPolicy
-from drmpc.sim.env import PathCrowdEnv
-from drmpc.sim.env_config import EnvConfig
 
 BACKUPS = np.array(REFERENCE_BACKUP_ACTIONS)
 

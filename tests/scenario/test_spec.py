@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import yaml
 
+from drmpc.core.geometry import wrap_scalar
 from drmpc.scenario.spec import (
     BUILTIN_SCENARIOS,
     HumansSpec,
@@ -16,7 +17,6 @@ from drmpc.scenario.spec import (
     builtin_log,
     load_scenario,
 )
-from drmpc.sim.geometry import wrap_scalar
 
 REPO = pathlib.Path(__file__).resolve().parents[2]
 EXAMPLES = sorted((REPO / "examples" / "scenarios").glob("*.yaml"))

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from drmpc.env.crowd_env import PathCrowdEnv
 from drmpc.scenario.spec import (
     STANDING_SCENARIOS,
     STRESS_SCENARIOS,
@@ -10,7 +11,6 @@ from drmpc.scenario.spec import (
     load_scenario,
     stress_scenario_file,
 )
-from drmpc.sim.env import PathCrowdEnv
 
 
 @pytest.mark.parametrize("name", STRESS_SCENARIOS)

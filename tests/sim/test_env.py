@@ -6,8 +6,8 @@ import pytest
 import yaml
 from gymnasium.utils.env_checker import check_env
 
+from drmpc.env.crowd_env import PathCrowdEnv
 from drmpc.scenario.spec import HumansSpec, load_scenario
-from drmpc.sim.env import PathCrowdEnv
 
 
 def scenario_file(tmp_path, name="s", **spec):
@@ -130,8 +130,8 @@ def test_actuation_termination(empty_line):
 
 
 def test_timeout_truncates(empty_line):
-    from drmpc.sim.config import TerminationConfig
-    from drmpc.sim.env_config import EnvConfig
+    from drmpc.core.config import TerminationConfig
+    from drmpc.env.config import EnvConfig
 
     env = PathCrowdEnv(empty_line, EnvConfig(termination=TerminationConfig(max_episode_steps=5)))
     env.reset(seed=0)
@@ -200,8 +200,8 @@ def test_registered_with_gymnasium():
 
 
 def test_acceleration_limit_and_action_delay(empty_line):
-    from drmpc.sim.config import RobotConfig
-    from drmpc.sim.env_config import EnvConfig
+    from drmpc.core.config import RobotConfig
+    from drmpc.env.config import EnvConfig
 
     env = PathCrowdEnv(empty_line, EnvConfig(robot=RobotConfig(max_linear_accel=0.8)))
     env.reset(seed=0)
@@ -235,8 +235,8 @@ def test_replay_scenario_runs():
 
 
 def test_perception_noise_misses_and_false_detections():
-    from drmpc.sim.config import PerceptionConfig
-    from drmpc.sim.env_config import EnvConfig
+    from drmpc.core.config import PerceptionConfig
+    from drmpc.env.config import EnvConfig
 
     clean = PathCrowdEnv("paper")
     noisy = PathCrowdEnv(
@@ -267,7 +267,7 @@ def test_perception_noise_misses_and_false_detections():
 
 
 def test_counterfactual_human_check_is_what_the_other_action_would_have_met(tmp_path):
-    from drmpc.sim.snapshot import restore, snapshot
+    from drmpc.env.snapshot import restore, snapshot
 
     # ORCA walkers and a person standing on the path, who the robot keeps driving into.
     f = scenario_file(tmp_path, path=[[0, 0], [8, 0]], humans={"count": 4, "static": [[1.5, 0.0]]})

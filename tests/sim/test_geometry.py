@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from drmpc.sim.geometry import from_frame, to_frame, unicycle_arc, wrap_angle
+from drmpc.core.geometry import from_frame, to_frame, unicycle_arc, wrap_angle
 
 
 def test_straight_line_when_w_zero():
@@ -57,7 +57,7 @@ def test_wrap_angle():
 
 @pytest.mark.parametrize("w", [0.0, 1e-9, 0.3, -1.0])
 def test_scalar_arc_matches_vectorised(w):
-    from drmpc.sim.geometry import unicycle_arc_scalar
+    from drmpc.core.geometry import unicycle_arc_scalar
 
     a = np.array(unicycle_arc(0.5, -1.0, 2.0, 0.7, w, 0.25), dtype=float)
     b = np.array(unicycle_arc_scalar(0.5, -1.0, 2.0, 0.7, w, 0.25))

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from drmpc.sim.config import CrowdConfig
+from drmpc.core.config import CrowdConfig
 from drmpc.sim.humans import (
     Arena,
     HumanModel,

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from drmpc.cli import main
-from drmpc.config_io import apply_overrides
-from drmpc.sim.config import CrowdConfig, CrowdMixtureConfig
-from drmpc.sim.env import PathCrowdEnv
-from drmpc.sim.env_config import EnvConfig
+from drmpc.core.config import CrowdConfig, CrowdMixtureConfig
+from drmpc.core.config_io import apply_overrides
+from drmpc.env.config import EnvConfig
+from drmpc.env.crowd_env import PathCrowdEnv
 from drmpc.sim.humans import MixtureHumans, OrcaHumans
 
 WEIGHTS = {"orca": 0.4, "social_force": 0.2, "standing": 0.2, "replay": 0.2}

@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
+from drmpc.core.config import RewardConfig, TerminationConfig
 from drmpc.scenario.path import Path
-from drmpc.sim.config import RewardConfig, TerminationConfig
 from drmpc.sim.rewards import (
     REWARD_TERMS,
     StepFacts,

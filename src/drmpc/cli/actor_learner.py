@@ -24,7 +24,7 @@ from drmpc.core.names import REMOTE_MODELS
 
 def cmd_learner(args: argparse.Namespace) -> int:
     """``drmpc learner``: receive transitions, update, publish weights."""
-    from drmpc.config_io import apply_overrides, overrides_from_args
+    from drmpc.core.config_io import apply_overrides, overrides_from_args
     from drmpc.rl.remote import LearnerConfig, LearnerService
     from drmpc.rl.trainer import ExperimentConfig, TrainConfig
 

@@ -36,8 +36,8 @@ def comma_list(text: str | None, option: str) -> list[str] | None:
 
 def env_config(args: argparse.Namespace) -> Any:
     """The ``EnvConfig`` that the ``--env.*`` options of a subcommand describe."""
-    from drmpc.config_io import apply_overrides, overrides_from_args
-    from drmpc.sim.env_config import EnvConfig
+    from drmpc.core.config_io import apply_overrides, overrides_from_args
+    from drmpc.env.config import EnvConfig
 
     over = {k.removeprefix("env."): v for k, v in overrides_from_args(args).items()}
     return apply_overrides(EnvConfig(), over)
@@ -49,7 +49,7 @@ def add_experiment_options(parser: argparse.ArgumentParser, show_all: bool) -> N
     ``train.model``, ``train.steps`` and ``train.seed`` are left out: the subcommands have
     ``--model``, ``--steps`` and ``--seed`` for them.
     """
-    from drmpc.config_io import add_config_arguments
+    from drmpc.core.config_io import add_config_arguments
     from drmpc.rl.trainer import ExperimentConfig
 
     skip = ("train.model", "train.steps", "train.seed")

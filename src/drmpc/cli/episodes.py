@@ -75,9 +75,9 @@ def run_policy(
     records_out: list[Any] | None = None,
 ) -> dict[str, Any]:
     """Run ``policy_name`` on seeded episodes of ``scenarios`` and summarise outcomes."""
+    from drmpc.env.crowd_env import PathCrowdEnv
+    from drmpc.eval.policies import make_policy
     from drmpc.eval.runner import EpisodeRecord, run_episodes, summarise_by_scenario
-    from drmpc.policies import make_policy
-    from drmpc.sim.env import PathCrowdEnv
 
     if episodes < 1:
         raise CLIError(f"--episodes must be at least 1, got {episodes}")
@@ -94,9 +94,9 @@ def run_policy(
     records: list[EpisodeRecord] = []
     writer = None
     if log is not None:
-        from drmpc.config_io import to_dict
+        from drmpc.core.config_io import to_dict
+        from drmpc.env.config import EnvConfig
         from drmpc.runtime.experience_log import ExperienceLogWriter
-        from drmpc.sim.env_config import EnvConfig
 
         cfg = env_config or EnvConfig()
         writer = ExperienceLogWriter(
@@ -278,8 +278,8 @@ def add_parsers(sub: Any, show_all: bool) -> None:
         help="record every step's transition (s, a, r, s') in an MCAP experience log",
     )
     sim.set_defaults(func=cmd_simulate)
-    from drmpc.config_io import add_config_arguments
-    from drmpc.sim.env_config import EnvConfig
+    from drmpc.core.config_io import add_config_arguments
+    from drmpc.env.config import EnvConfig
 
     add_config_arguments(sim, EnvConfig, "env.", hidden=not show_all)
 

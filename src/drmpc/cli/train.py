@@ -20,7 +20,7 @@ from drmpc.core.names import MODELS
 
 def cmd_train(args: argparse.Namespace) -> int:
     """``drmpc train``: train in the simulator (or offline with ``--from-log``)."""
-    from drmpc.config_io import apply_overrides, overrides_from_args
+    from drmpc.core.config_io import apply_overrides, overrides_from_args
     from drmpc.rl.trainer import (
         ExperimentConfig,
         TrainConfig,
@@ -84,7 +84,7 @@ def _is_offline_run(folder: str) -> bool:
 
 
 def _train_offline(args: argparse.Namespace) -> int:
-    from drmpc.config_io import apply_overrides, overrides_from_args
+    from drmpc.core.config_io import apply_overrides, overrides_from_args
     from drmpc.rl.offline import OfflineTrainer
     from drmpc.rl.trainer import ExperimentConfig, TrainConfig
 

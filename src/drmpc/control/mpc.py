@@ -8,7 +8,7 @@ the same problem is solved by real-time-iteration SQP with OSQP, well under a mi
 
 Formulation (N steps of ``dt``, inputs ``u_k = (v_k, w_k)``, states ``x_k = (x, y, theta)``):
 
-* dynamics: the exact constant-``(v, w)`` arc of :func:`drmpc.sim.geometry.unicycle_arc`, so the
+* dynamics: the exact constant-``(v, w)`` arc of :func:`drmpc.core.geometry.unicycle_arc`, so the
   plan matches the simulator's integration;
 * reference poses ``T_k = path.pose_at(s_k)``, ``s_k = s + sum of the reference spacings``,
   spacing ``ref_speed_ratio * v_max * dt`` clamped at the path end (and optionally shrunk by a
@@ -49,9 +49,9 @@ import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
 
 from drmpc.control.mpc_config import MPCConfig, MPCResult
+from drmpc.core.config import RobotConfig
+from drmpc.core.geometry import unicycle_arc
 from drmpc.scenario.path import Path
-from drmpc.sim.config import RobotConfig
-from drmpc.sim.geometry import unicycle_arc
 
 FloatArray = NDArray[np.float64]
 
@@ -200,7 +200,7 @@ class MPCTracker:
         self._replay = []
 
     def after_restore(self) -> None:
-        """Rebuild OSQP's workspace after :func:`drmpc.sim.snapshot.restore` wrote this tracker.
+        """Rebuild OSQP's workspace after :func:`drmpc.env.snapshot.restore` wrote this tracker.
 
         The solver carries rounding of earlier solves in its own scaled copy of the QP data,
         so a new workspace plans the next step a few 1e-16 differently. The solves since the

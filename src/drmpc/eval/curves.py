@@ -34,7 +34,7 @@ def _read_run(run_dir: str | Path) -> tuple[dict[str, Any], list[dict[str, float
     cfg_file = run / "config.json"
     if not cfg_file.is_file():
         raise FileNotFoundError(f"{run} is not a training run folder (no config.json)")
-    from drmpc.rl.io import read_metrics  # imports torch; table writing should not
+    from drmpc.core.files import read_metrics
 
     train: dict[str, Any] = json.loads(cfg_file.read_text())["train"]
     rows = read_metrics(run / "metrics.jsonl")

@@ -16,12 +16,12 @@ from typing import Any
 
 import numpy as np
 
-from drmpc.config_io import to_dict
-from drmpc.policies import make_policy
-from drmpc.rl.io import atomic_write_json
+from drmpc.core.config_io import to_dict
+from drmpc.core.files import atomic_write_json
+from drmpc.env.config import EnvConfig
+from drmpc.env.crowd_env import PathCrowdEnv
+from drmpc.eval.policies import make_policy
 from drmpc.rl.rolling import DEPART_TOLERANCE, Rolling
-from drmpc.sim.env import PathCrowdEnv
-from drmpc.sim.env_config import EnvConfig
 from drmpc.sim.rewards import REWARD_TERMS
 
 REFERENCE_POLICIES = ("mpc", "heuristic")
@@ -41,7 +41,7 @@ def reference_curve(
     """Run ``policy`` for ``steps`` data steps of the training task; one record per log.
 
     Args:
-        policy: ``mpc`` or ``heuristic`` (any name :func:`drmpc.policies.make_policy` knows).
+        policy: ``mpc`` or ``heuristic`` (any name :func:`drmpc.eval.policies.make_policy` knows).
         steps: data steps.
         seed: the training seed to pair with (``env.reset(seed=seed)`` as the trainer does).
         scenario: the training scenario.
@@ -113,7 +113,7 @@ def reference_levels(
         cache: a JSON file keeping each (policy, seed, task) level, so that redrawing a
             figure does not run the references again.
     """
-    from drmpc.config_io import from_dict
+    from drmpc.core.config_io import from_dict
     from drmpc.rl.trainer import ExperimentConfig
 
     configs = []

@@ -8,8 +8,8 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from drmpc.env.crowd_env import PathCrowdEnv
 from drmpc.obs.builder import Observation
-from drmpc.sim.env import PathCrowdEnv
 from drmpc.sim.rewards import REWARD_TERMS
 
 EVAL_SEED_OFFSET = 1_000_003
@@ -48,7 +48,7 @@ class EpisodeRecord:
         scenario: scenario name.
         leg: index of the path within the scenario.
         seed: the episode's reset seed.
-        outcome: one of :data:`~drmpc.sim.env.OUTCOMES`.
+        outcome: one of :data:`~drmpc.env.crowd_env.OUTCOMES`.
         steps: steps taken.
         time: navigation time in seconds.
         path_length: arclength the episode had to cover, metres.

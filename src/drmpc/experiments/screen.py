@@ -25,7 +25,8 @@ from typing import Any
 
 import numpy as np
 
-from drmpc.config_io import add_config_arguments, apply_overrides, overrides_from_args
+from drmpc.core.config_io import add_config_arguments, apply_overrides, overrides_from_args
+from drmpc.core.files import atomic_write_json, atomic_write_text, read_metrics
 from drmpc.eval.runner import (
     EpisodeRecord,
     mean_ci95,
@@ -34,7 +35,6 @@ from drmpc.eval.runner import (
     summarise,
 )
 from drmpc.experiments.table_format import RATE, format_cell
-from drmpc.rl.io import atomic_write_json, atomic_write_text, read_metrics
 
 EVAL_FILE = "screen_eval.json"
 BASELINE_FOLDER = "baselines"
@@ -120,8 +120,8 @@ def train_run(
 
 def _baseline_records(root: Path, name: str, episodes: int, seed: int) -> list[EpisodeRecord]:
     """A reference policy's evaluation episodes, computed once per screen folder."""
-    from drmpc.policies import make_policy
-    from drmpc.sim.env import PathCrowdEnv
+    from drmpc.env.crowd_env import PathCrowdEnv
+    from drmpc.eval.policies import make_policy
 
     path = root / BASELINE_FOLDER / f"{name}-{episodes}-seed{seed}.json"
     if path.is_file():
@@ -136,8 +136,8 @@ def evaluate_run(
     root: Path, folder: Path, baselines: Sequence[str], episodes: int, seed: int = 0
 ) -> dict[str, Any]:
     """Evaluate a run's ``final.pt`` on ``paper`` and pair it with each baseline."""
-    from drmpc.policies import make_policy
-    from drmpc.sim.env import PathCrowdEnv
+    from drmpc.env.crowd_env import PathCrowdEnv
+    from drmpc.eval.policies import make_policy
 
     path = folder / EVAL_FILE
     if path.is_file():
@@ -239,7 +239,7 @@ def write_screen(
 
 
 def _worker_init() -> None:
-    from drmpc.threads import configure_torch_threads
+    from drmpc.policy.threads import configure_torch_threads
 
     configure_torch_threads(0)
 

@@ -122,8 +122,8 @@ def parse_policy(text: str) -> StressPolicy:
         ValueError: neither a built-in name nor an existing file, or a bad override (one
             line naming it).
     """
-    from drmpc.config_io import apply_overrides
-    from drmpc.sim.env_config import EnvConfig
+    from drmpc.core.config_io import apply_overrides
+    from drmpc.env.config import EnvConfig
 
     base, extra = _split_overrides(text)
     if extra:
@@ -234,11 +234,11 @@ def evaluate(policy: StressPolicy, scenario: str, episodes: int, seed: int) -> d
         :func:`~drmpc.eval.runner.summarise` of the episodes, with ``episode_outcomes``:
         ``[outcome, nnt, human_raise]`` per episode (for the intervals across episodes).
     """
-    from drmpc.config_io import apply_overrides
+    from drmpc.core.config_io import apply_overrides
+    from drmpc.env.config import EnvConfig
+    from drmpc.env.crowd_env import PathCrowdEnv
+    from drmpc.eval.policies import make_policy
     from drmpc.eval.runner import run_episodes, summarise
-    from drmpc.policies import make_policy
-    from drmpc.sim.env import PathCrowdEnv
-    from drmpc.sim.env_config import EnvConfig
 
     env = PathCrowdEnv(scenario, apply_overrides(EnvConfig(), dict(policy.overrides)))
     records = run_episodes(env, make_policy(policy.policy, env), episodes, seed)
@@ -260,7 +260,7 @@ class _Job:
 def _run_job(job: _Job) -> tuple[str, str, float]:
     import time
 
-    from drmpc.rl.io import atomic_write_json
+    from drmpc.core.files import atomic_write_json
 
     t0 = time.perf_counter()
     summary = evaluate(job.policy, job.scenario, job.episodes, job.seed)

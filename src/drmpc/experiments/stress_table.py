@@ -321,7 +321,7 @@ def write_stress_tables(
     Returns:
         ``(the Markdown file, its text)``.
     """
-    from drmpc.rl.io import atomic_write_json, atomic_write_text
+    from drmpc.core.files import atomic_write_json, atomic_write_text
 
     root = Path(out)
     rows = collect(root, policies, scenarios, episodes, seed)

@@ -497,7 +497,7 @@ def write_tables(root: str | Path, name: str | None = None) -> TableFiles:
     Raises:
         FileNotFoundError: ``root`` holds no grid.
     """
-    from drmpc.rl.io import atomic_write_json, atomic_write_text
+    from drmpc.core.files import atomic_write_json, atomic_write_text
 
     root = Path(root)
     grid = load_grid(root)

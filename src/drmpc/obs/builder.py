@@ -14,14 +14,15 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from typing import Any
 
 import numpy as np
 from gymnasium import spaces
 from numpy.typing import NDArray
 
+from drmpc.core.config import ObservationConfig, RobotConfig
+from drmpc.core.geometry import to_frame, wrap_angle
 from drmpc.scenario.path import Localisation, Path
-from drmpc.sim.config import ObservationConfig, RobotConfig
-from drmpc.sim.geometry import to_frame, wrap_angle
 
 FloatArray = NDArray[np.float64]
 Observation = dict[str, np.ndarray]
@@ -36,33 +37,48 @@ OBS_KEYS = (
 )
 
 
+def observation_shapes(config: ObservationConfig) -> dict[str, tuple[tuple[int, ...], np.dtype]]:
+    """Per-key shape (without batch) and dtype of one observation: the one statement of the layout.
+
+    See docs/interfaces.md; :func:`observation_space`, the replay buffer and the wire format
+    all derive their shapes from it.
+    """
+    h, m = config.history, config.max_humans
+    nodes = config.nodes_behind + 1 + config.nodes_ahead
+    f32, i64 = np.dtype(np.float32), np.dtype(np.int64)
+    return {
+        "path": ((nodes, 4), f32),
+        "robot_positions": ((h - 1, 2), f32),
+        "robot_velocities": ((h - 1, 2), f32),
+        "humans": ((m, h, 2), f32),
+        "human_lengths": ((m,), i64),
+        "mpc_actions": ((config.mpc_actions, 2), f32),
+    }
+
+
 def observation_space(cfg: ObservationConfig, robot: RobotConfig) -> spaces.Dict:
-    """The Gymnasium space of one state (see docs/interfaces.md for the layout)."""
-    h, m = cfg.history, cfg.max_humans
-    n_path = cfg.nodes_behind + 1 + cfg.nodes_ahead
+    """The Gymnasium space of one state (shapes from :func:`observation_shapes`)."""
+    h = cfg.history
+    shapes = observation_shapes(cfg)
     big = np.float32(1e4)
     low_a = np.array([robot.v_min, -robot.w_max], dtype=np.float32)
     high_a = np.array([robot.v_max, robot.w_max], dtype=np.float32)
-    return spaces.Dict(
-        {
-            "path": spaces.Box(-big, big, (n_path, 4), np.float32),
-            "robot_positions": spaces.Box(-big, big, (h - 1, 2), np.float32),
-            "robot_velocities": spaces.Box(
-                np.tile(np.minimum(low_a, 0.0), (h - 1, 1)),
-                np.tile(high_a, (h - 1, 1)),
-                (h - 1, 2),
-                np.float32,
-            ),
-            "humans": spaces.Box(-big, big, (m, h, 2), np.float32),
-            "human_lengths": spaces.Box(0, h, (m,), np.int64),
-            "mpc_actions": spaces.Box(
-                np.tile(low_a, (cfg.mpc_actions, 1)),
-                np.tile(high_a, (cfg.mpc_actions, 1)),
-                (cfg.mpc_actions, 2),
-                np.float32,
-            ),
-        }
-    )
+    bounds = {
+        "robot_velocities": (np.minimum(low_a, 0.0), high_a),
+        "mpc_actions": (low_a, high_a),
+    }
+    out: dict[str, spaces.Space[Any]] = {}
+    for key, (shape, dtype) in shapes.items():
+        if key == "human_lengths":
+            out[key] = spaces.Box(0, h, shape, np.int64)
+        elif key in bounds:
+            lo, hi = bounds[key]
+            out[key] = spaces.Box(
+                np.tile(lo, (shape[0], 1)), np.tile(hi, (shape[0], 1)), shape, dtype
+            )
+        else:
+            out[key] = spaces.Box(-big, big, shape, dtype)
+    return spaces.Dict(out)
 
 
 def path_state(

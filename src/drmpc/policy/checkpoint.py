@@ -3,7 +3,7 @@
 A policy checkpoint holds the model kind, the full experiment config and the actor's weights
 (``dr-mpc-ood`` also its OOD index, so that the deployed policy runs the same safety
 pipeline). Loading uses ``torch.load(weights_only=True)`` through
-:func:`drmpc.rl.io.load_checkpoint`: nothing in the file can execute code.
+:func:`drmpc.policy.store.load_checkpoint`: nothing in the file can execute code.
 
 :func:`load_policy_checkpoint` reads a checkpoint without a simulator (it is what the
 real-robot controller uses, so this module never imports the simulator or the trainer);
@@ -25,16 +25,17 @@ import numpy as np
 import torch
 
 from drmpc.control.mpc_config import MPCConfig
+from drmpc.core.config import CrowdConfig, ObservationConfig, RobotConfig, TerminationConfig
+from drmpc.core.files import CheckpointError
 from drmpc.core.names import MODELS
-from drmpc.rl.io import CheckpointError, load_checkpoint
+from drmpc.policy.acting import ActorConfig, PolicyActor
+from drmpc.policy.store import load_checkpoint
 from drmpc.safety.ood import KNNOODDetector, OODConfig
 from drmpc.safety.shield import SafetyShield, make_heuristic, threshold_progress
-from drmpc.sim.config import CrowdConfig, ObservationConfig, RobotConfig, TerminationConfig
 
 if TYPE_CHECKING:
+    from drmpc.env.crowd_env import PathCrowdEnv
     from drmpc.obs.builder import Observation
-    from drmpc.rl.agents import Agent
-    from drmpc.sim.env import PathCrowdEnv
 
 
 STRUCTURAL_FIELDS = {
@@ -68,7 +69,7 @@ class LearnedPolicy:
 
     def __init__(
         self,
-        agent: Agent,
+        agent: PolicyActor,
         kind: str,
         shield: SafetyShield,
         name: str,
@@ -127,7 +128,7 @@ class CheckpointPolicy:
     path: str
     kind: str
     step: int
-    agent: Agent
+    agent: PolicyActor
     detector: KNNOODDetector | None
     obs: ObservationConfig
     robot: RobotConfig
@@ -163,8 +164,7 @@ def load_policy_checkpoint(
             unusable config, weights that do not fit the network or hold NaN or infinity,
             or a ``dr-mpc-ood`` policy without a valid (non-empty, finite) OOD index.
     """
-    from drmpc.config_io import from_dict
-    from drmpc.rl.agents import Agent, AgentConfig
+    from drmpc.core.config_io import from_dict
 
     data = load_checkpoint(os.fspath(path), kind="policy")
     kind = str(data.get("model"))
@@ -182,7 +182,11 @@ def load_policy_checkpoint(
         mpc = from_dict(MPCConfig, env.get("mpc", {}), "env.mpc")
         term = from_dict(TerminationConfig, env.get("termination", {}), "env.termination")
         crowd = from_dict(CrowdConfig, env.get("crowd", {}), "env.crowd")
-        agent_cfg = from_dict(AgentConfig, cfg.get("agent", {}), "agent")
+        section = cfg.get("agent", {})
+        if not isinstance(section, dict):
+            raise ValueError("config field agent must be a mapping")
+        actor = {k: v for k, v in section.items() if k in ActorConfig.field_names()}
+        actor_cfg = from_dict(ActorConfig, actor, "agent")
         ood_cfg = from_dict(OODConfig, cfg.get("ood", {}), "ood")
         node_spacing = float(env.get("node_spacing", 0.2))
     except (ValueError, TypeError, AttributeError) as exc:
@@ -194,7 +198,7 @@ def load_policy_checkpoint(
             f"checkpoint {path} is a dr-mpc-ood policy without an OOD index (its 'ood' entry "
             "is missing or empty); the safety pipeline cannot run without one"
         )
-    agent = Agent(kind, agent_cfg, obs, robot, torch.device(device), seed=0)
+    agent = PolicyActor(kind, actor_cfg, obs, robot, torch.device(device), seed=0)
     detector = KNNOODDetector(ood_cfg) if kind == "dr-mpc-ood" else None
     apply_policy_weights(
         agent, detector, data.get("actor"), data.get("ood", {}), f"checkpoint {path}"
@@ -216,7 +220,7 @@ def load_policy_checkpoint(
 
 
 def apply_policy_weights(
-    agent: Agent,
+    agent: PolicyActor,
     detector: KNNOODDetector | None,
     actor: Any,
     ood: Any,

@@ -3,7 +3,7 @@
 Sources: ``paper`` is Han et al., RA-L 2025; ``ref`` is the authors' public implementation
 (docs/defaults.md lists every such default); ``ours`` marks a choice this package makes where
 neither fixes a value.  Input sizes are never written here: they follow from
-:class:`drmpc.sim.config.ObservationConfig` (see :func:`NetworkConfig.input_dims`).
+:class:`drmpc.core.config.ObservationConfig` (see :func:`NetworkConfig.input_dims`).
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-from drmpc.sim.config import ObservationConfig, RobotConfig
+from drmpc.core.config import ObservationConfig, RobotConfig
 
 #: (v, w): the action dimension of the unicycle robot.
 ACTION_DIM = 2

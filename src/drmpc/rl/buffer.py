@@ -17,27 +17,13 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from drmpc.sim.config import ObservationConfig
+from drmpc.core.config import ObservationConfig
+from drmpc.obs.builder import observation_shapes
 
 ACTION_DIM = 2
 
 #: The paper's replay size: every one of the 37,500 data steps is kept (ref).
 DEFAULT_CAPACITY = 37_500
-
-
-def observation_shapes(config: ObservationConfig) -> dict[str, tuple[tuple[int, ...], np.dtype]]:
-    """Per-key shape (without batch) and dtype of one observation (docs/interfaces.md)."""
-    h, m = config.history, config.max_humans
-    nodes = config.nodes_behind + 1 + config.nodes_ahead
-    f32, i64 = np.dtype(np.float32), np.dtype(np.int64)
-    return {
-        "path": ((nodes, 4), f32),
-        "robot_positions": ((h - 1, 2), f32),
-        "robot_velocities": ((h - 1, 2), f32),
-        "humans": ((m, h, 2), f32),
-        "human_lengths": ((m,), i64),
-        "mpc_actions": ((config.mpc_actions, 2), f32),
-    }
 
 
 def synthetic_observations(

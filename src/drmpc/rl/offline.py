@@ -30,16 +30,18 @@ from typing import Any
 import numpy as np
 import torch
 
-from drmpc.config_io import from_dict, to_dict
+from drmpc.core.config_io import from_dict, to_dict
+from drmpc.core.files import atomic_write_json
+from drmpc.policy.store import load_checkpoint, save_checkpoint
+from drmpc.policy.threads import configure_torch_threads
 from drmpc.rl.agents import Agent
 from drmpc.rl.buffer import ReplayBuffer
-from drmpc.rl.io import MetricsLog, atomic_write_json, load_checkpoint, save_checkpoint
+from drmpc.rl.metrics_log import MetricsLog
 from drmpc.rl.provenance import machine_changes, machine_info
 from drmpc.rl.trainer import ExperimentConfig, validate
 from drmpc.rl.validate import InvalidTransitionError, check_transition, transition_limits
 from drmpc.runtime.experience_log import load_transitions, read_metadata
 from drmpc.safety.ood import KNNOODDetector
-from drmpc.threads import configure_torch_threads
 
 STATE_KIND = "offline-training-state"
 

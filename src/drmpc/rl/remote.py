@@ -42,13 +42,18 @@ import numpy as np
 import torch
 import zmq
 
-from drmpc.config_io import from_dict, to_dict
+from drmpc.core.config_io import from_dict, to_dict
+from drmpc.core.files import atomic_write_json
 from drmpc.core.names import REMOTE_MODELS
+from drmpc.env.crowd_env import PathCrowdEnv
+from drmpc.obs.builder import observation_shapes
 from drmpc.policy.checkpoint import apply_policy_weights
+from drmpc.policy.store import load_checkpoint, save_checkpoint
+from drmpc.policy.threads import configure_torch_threads
 from drmpc.rl.agents import Agent, make_agent
-from drmpc.rl.buffer import ReplayBuffer, observation_shapes
+from drmpc.rl.buffer import ReplayBuffer
 from drmpc.rl.inbox import LearnerInbox, WeightsGate, check_streamed
-from drmpc.rl.io import MetricsLog, atomic_write_json, load_checkpoint, save_checkpoint
+from drmpc.rl.metrics_log import MetricsLog
 from drmpc.rl.provenance import machine_changes, machine_info
 from drmpc.rl.trainer import (
     ExperimentConfig,
@@ -65,9 +70,7 @@ from drmpc.rl.validate import InvalidTransitionError, transition_limits
 from drmpc.runtime.streaming import RobotLink, StreamConfig, endpoints
 from drmpc.runtime.wire import MAX_HEADER_BYTES, PolicyWeights, Transition, encode_weights
 from drmpc.safety.ood import KNNOODDetector
-from drmpc.sim.env import PathCrowdEnv
 from drmpc.sim.rewards import REWARD_TERMS
-from drmpc.threads import configure_torch_threads
 
 """Models the actor-learner mode trains (the paper trained DR-MPC on its robot)."""
 

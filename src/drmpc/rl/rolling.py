@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from drmpc.sim.env_config import OUTCOMES
+from drmpc.env.config import OUTCOMES
 from drmpc.sim.rewards import REWARD_TERMS
 
 CVMM_COUNTS = ("cvmm_trigger_drmpc_raise", "heuristic_raise", "heuristic_raise_drmpc_raise")

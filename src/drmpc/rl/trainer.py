@@ -26,29 +26,26 @@ from typing import Any
 import numpy as np
 import torch
 
-from drmpc.config_io import from_dict, to_dict
+from drmpc.core.config_io import from_dict, to_dict
+from drmpc.core.files import atomic_write_json, remove_stale_temporaries
 from drmpc.core.names import MODELS
+from drmpc.env.config import OUTCOMES, EnvConfig
+from drmpc.env.crowd_env import PathCrowdEnv
+from drmpc.env.snapshot import restore, snapshot
 from drmpc.obs.builder import Observation
-from drmpc.rl.agents import Agent, AgentConfig, Decision, make_agent
+from drmpc.policy.acting import Decision
+from drmpc.policy.store import load_checkpoint, save_checkpoint
+from drmpc.policy.threads import configure_torch_threads
+from drmpc.rl.agents import Agent, AgentConfig, make_agent
 from drmpc.rl.buffer import ReplayBuffer
 from drmpc.rl.diagnostics import critic_check, horizon_steps
 from drmpc.rl.interrupt import TrainingInterruptedError, stop_requests
-from drmpc.rl.io import (
-    MetricsLog,
-    atomic_write_json,
-    load_checkpoint,
-    remove_stale_temporaries,
-    save_checkpoint,
-)
+from drmpc.rl.metrics_log import MetricsLog
 from drmpc.rl.provenance import machine_changes, machine_info
 from drmpc.rl.rolling import CVMM_COUNTS, DEPART_TOLERANCE, Rolling
 from drmpc.safety.ood import KNNOODDetector, OODConfig
 from drmpc.safety.shield import SafetyShield, ShieldOutcome, make_heuristic, threshold_progress
-from drmpc.sim.env import PathCrowdEnv
-from drmpc.sim.env_config import OUTCOMES, EnvConfig
 from drmpc.sim.rewards import REWARD_TERMS
-from drmpc.sim.snapshot import restore, snapshot
-from drmpc.threads import configure_torch_threads
 
 
 @dataclass(frozen=True)
@@ -73,9 +70,9 @@ class TrainConfig:
         window: steps of the rolling outcome counts and rewards (ref: 500).
         log_every: data steps between metric records (250, so each window is logged twice).
         device: torch device for the networks (``cpu``; ``cuda`` when available).
-        threads: torch intra-op threads; ``0`` is auto (:data:`drmpc.threads.AUTO_TORCH_THREADS`,
-            one: a second thread gains little at the paper's sizes and collapses beside
-            other programs).
+        threads: torch intra-op threads; ``0`` is auto
+            (:data:`drmpc.core.threads.AUTO_TORCH_THREADS`, one: a second thread gains little
+            at the paper's sizes and collapses beside other programs).
         tensorboard: also write TensorBoard event files.
     """
 

@@ -45,7 +45,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from drmpc.sim.env_config import OUTCOMES
+from drmpc.env.config import OUTCOMES
 
 POSITION_LIMIT = 1e4
 """Metres: the largest position an observation may hold (the observation space's bound)."""
@@ -93,7 +93,7 @@ class TransitionLimits:
 
 
 def reward_limit(reward: Any) -> float:
-    """The largest ``|reward|`` of one step under a :class:`~drmpc.sim.config.RewardConfig`."""
+    """The largest ``|reward|`` of one step under a :class:`~drmpc.core.config.RewardConfig`."""
     terminal = sum(
         abs(float(getattr(reward, k)))
         for k in ("goal", "corridor_collision", "actuation", "human_collision")
@@ -109,7 +109,7 @@ def reward_limit(reward: Any) -> float:
 
 def transition_limits(cfg: Any) -> TransitionLimits:
     """The bounds of an :class:`~drmpc.rl.trainer.ExperimentConfig`'s transitions."""
-    from drmpc.rl.buffer import observation_shapes
+    from drmpc.obs.builder import observation_shapes
 
     env, agent = cfg.env, cfg.agent
     r = env.robot

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from drmpc.control.mpc_config import MPCConfig
-from drmpc.sim.config import ObservationConfig, RobotConfig, TerminationConfig
+from drmpc.core.config import ObservationConfig, RobotConfig, TerminationConfig
 
 if TYPE_CHECKING:
     pass

@@ -36,15 +36,15 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from drmpc.control.mpc import MPCTracker
+from drmpc.core.config import ObservationConfig, RobotConfig, TerminationConfig
+from drmpc.core.files import CheckpointError
 from drmpc.obs.builder import Observation, ObservationBuilder
 from drmpc.policy.checkpoint import CheckpointPolicy, apply_policy_weights
-from drmpc.rl.io import CheckpointError
 from drmpc.runtime.experience import Tick
 from drmpc.safety.heuristic import HeuristicPolicy
 from drmpc.safety.ood import KNNOODDetector
 from drmpc.safety.shield import SafetyShield, make_heuristic, threshold_progress
 from drmpc.scenario.path import Localisation, Path
-from drmpc.sim.config import ObservationConfig, RobotConfig, TerminationConfig
 
 if TYPE_CHECKING:
     from drmpc.runtime.wire import PolicyWeights

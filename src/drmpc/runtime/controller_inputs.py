@@ -18,11 +18,11 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from drmpc.control.mpc_config import MPCConfig
+from drmpc.core.config import CrowdConfig, ObservationConfig, RobotConfig, TerminationConfig
+from drmpc.core.files import CheckpointError
 from drmpc.policy.checkpoint import CheckpointPolicy, load_policy_checkpoint
-from drmpc.rl.io import CheckpointError
 from drmpc.runtime.command import _MAX_ID, _SIM_ONLY_FIELDS, ControllerConfig
 from drmpc.scenario.path import Path
-from drmpc.sim.config import CrowdConfig, ObservationConfig, RobotConfig, TerminationConfig
 
 FloatArray = NDArray[np.float64]
 

@@ -8,7 +8,7 @@ consecutive decision steps (:class:`Tick`, recorded by
 (s, a, r, s', terminated) as an :class:`Experience`.
 
 How each reward term is obtained (the simulator's counterpart in
-:meth:`drmpc.sim.env.PathCrowdEnv._assess`; both assemble the step with
+:meth:`drmpc.env.crowd_env.PathCrowdEnv._assess`; both assemble the step with
 :func:`drmpc.sim.rewards.assess_step`, and the formulas are the shared
 :func:`drmpc.sim.rewards.compute_rewards`)
 
@@ -16,7 +16,7 @@ How each reward term is obtained (the simulator's counterpart in
   simulator's own :meth:`Path.localise <drmpc.scenario.path.Path.localise>` with the
   previous arclength as hint) at both ticks: the same numbers as the simulator's.
 * goal (end deviation), corridor raise, actuation termination: the same conditions and
-  thresholds (:class:`~drmpc.sim.config.TerminationConfig`) on the localised pose and the
+  thresholds (:class:`~drmpc.core.config.TerminationConfig`) on the localised pose and the
   robot's history of executed (v, w): the same as the simulator's.
 * human raise: the nearest tracked person's centre distance at s' against the raise
   distance; the same as the simulator's for the people the tracker reports (a missed
@@ -57,9 +57,9 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
+from drmpc.core.config import RewardConfig, RobotConfig, TerminationConfig
 from drmpc.obs.builder import Observation
 from drmpc.scenario.path import Localisation, Path
-from drmpc.sim.config import RewardConfig, RobotConfig, TerminationConfig
 from drmpc.sim.rewards import (
     OUTCOME_PRIORITY,
     StepFacts,

@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from drmpc.rl.io import from_storable, to_storable
+from drmpc.policy.store import from_storable, to_storable
 
 PROTOCOL = "drmpc-stream/1"
 """Identifies the message layout; bumped when it changes incompatibly."""

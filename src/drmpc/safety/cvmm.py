@@ -31,8 +31,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from drmpc.sim.config import CrowdConfig, RobotConfig, TerminationConfig
-from drmpc.sim.geometry import unicycle_arc
+from drmpc.core.config import CrowdConfig, RobotConfig, TerminationConfig
+from drmpc.core.geometry import unicycle_arc
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]

@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from drmpc.core.config import CrowdConfig, RobotConfig, TerminationConfig
 from drmpc.safety.cvmm import CVMMConfig, CVMMResult, cvmm_evaluate
 from drmpc.safety.detour import (
     RULES,
@@ -36,7 +37,6 @@ from drmpc.safety.detour import (
     HeuristicOptions,
     plan_detour,
 )
-from drmpc.sim.config import CrowdConfig, RobotConfig, TerminationConfig
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -163,7 +163,7 @@ class HeuristicPolicy:
     Under ``config.rule == "commit"`` the policy keeps one piece of state, the side it
     committed to for the people standing on the path (:attr:`memory`; :meth:`reset` clears
     it); under ``nearest`` it is stateless. Also satisfies the ``Policy`` protocol of
-    ``drmpc.policies`` as the paper's ``heuristic`` baseline (:meth:`act`).
+    ``drmpc.eval.policies`` as the paper's ``heuristic`` baseline (:meth:`act`).
 
     Args:
         config: backup set, CVMM parameters and geometry (defaults: :class:`HeuristicConfig`).

@@ -25,10 +25,10 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from drmpc.core.config import CrowdConfig, RobotConfig, TerminationConfig
 from drmpc.safety.detour import HeuristicOptions
 from drmpc.safety.heuristic import HeuristicConfig, HeuristicPolicy
 from drmpc.safety.ood import KNNOODDetector
-from drmpc.sim.config import CrowdConfig, RobotConfig, TerminationConfig
 
 FloatArray = NDArray[np.float64]
 

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from drmpc.sim.geometry import wrap_scalar
+from drmpc.core.geometry import wrap_scalar
 
 FloatArray = NDArray[np.float64]
 

@@ -38,8 +38,8 @@ import yaml
 from numpy.typing import NDArray
 
 from drmpc.core.names import BUILTIN_LOGS, HUMAN_MODELS
+from drmpc.scenario.arena import Arena
 from drmpc.scenario.path import Path
-from drmpc.sim.humans.base import Arena
 
 Point = tuple[float, float]
 

@@ -3,7 +3,7 @@
     r = r_pa + r_dev + r*_goal + r*_cor-col + r*_act + r*_hum-col + r_dist
 
 Each term is a small named function of a :class:`StepFacts` record, multiplied by its scale
-in :class:`~drmpc.sim.config.RewardConfig`. The environment reports every term every step
+in :class:`~drmpc.core.config.RewardConfig`. The environment reports every term every step
 as ``info["reward/<name>"]``, so a reward ablation (Table II) is a scale set to zero.
 
 Terminal terms fire on the *safety raises*, the conservative versions of the collisions
@@ -30,8 +30,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import NDArray
 
-from drmpc.sim.config import RewardConfig, TerminationConfig
-from drmpc.sim.geometry import wrap_scalar
+from drmpc.core.config import RewardConfig, TerminationConfig
+from drmpc.core.geometry import wrap_scalar
 
 if TYPE_CHECKING:
     from drmpc.scenario.path import Localisation, Path

@@ -9,7 +9,7 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from drmpc.threads import AUTO_TORCH_THREADS
+from drmpc.core.threads import AUTO_TORCH_THREADS
 
 if TYPE_CHECKING:
     pass

@@ -83,8 +83,8 @@ def _one_line(exc: BaseException) -> str:
 
 
 def _execute_unchecked(job: _Job) -> RunResult:
-    from drmpc.config_io import from_dict
-    from drmpc.rl.io import atomic_write_json
+    from drmpc.core.config_io import from_dict
+    from drmpc.core.files import atomic_write_json
     from drmpc.rl.trainer import ExperimentConfig, Trainer
 
     (job.path / ERROR_FILE).unlink(missing_ok=True)
@@ -171,11 +171,11 @@ def _execute_unchecked(job: _Job) -> RunResult:
 
 
 def _evaluate(policy: str, env_cfg: dict[str, Any], meta: Mapping[str, Any]) -> dict[str, Any]:
-    from drmpc.config_io import from_dict
+    from drmpc.core.config_io import from_dict
+    from drmpc.env.config import EnvConfig
+    from drmpc.env.crowd_env import PathCrowdEnv
+    from drmpc.eval.policies import make_policy
     from drmpc.eval.runner import run_episodes, summarise_by_scenario
-    from drmpc.policies import make_policy
-    from drmpc.sim.env import PathCrowdEnv
-    from drmpc.sim.env_config import EnvConfig
 
     env = PathCrowdEnv(meta["scenario"], from_dict(EnvConfig, env_cfg))
     pol = make_policy(policy, env)
@@ -219,7 +219,7 @@ def _flatten(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
 
 def _config_diff(saved: Mapping[str, Any], wanted: Mapping[str, Any]) -> list[str]:
     """Dotted fields whose values differ, after normalising both through the dataclasses."""
-    from drmpc.config_io import from_dict, to_dict
+    from drmpc.core.config_io import from_dict, to_dict
     from drmpc.rl.trainer import ExperimentConfig
 
     a = _flatten(to_dict(from_dict(ExperimentConfig, dict(saved))))
@@ -242,7 +242,7 @@ def _plan_run(
         ValueError: the run folder holds a run with another config (which resuming or
             skipping would silently mix into this grid).
     """
-    from drmpc.config_io import to_dict
+    from drmpc.core.config_io import to_dict
 
     path = root / "runs" / spec.run_id
     cfg = spec_config(spec, base_overrides)
@@ -289,7 +289,7 @@ def _plan_run(
 
 def _reward_yardstick(base_overrides: Mapping[str, Any] | None) -> dict[str, Any]:
     """The reward scales a grid evaluates every run with (see :func:`_plan_run`)."""
-    from drmpc.config_io import to_dict
+    from drmpc.core.config_io import to_dict
 
     base = spec_config(RunSpec("base", "dr-mpc", 0, 1), base_overrides)
     return dict(to_dict(base.env)["reward"])
@@ -317,7 +317,7 @@ def find_reusable(
     Returns:
         The first qualifying run folder, or ``None``.
     """
-    from drmpc.config_io import to_dict
+    from drmpc.core.config_io import to_dict
 
     meta = dict(eval_meta or _eval_meta("paper", 100, 0))
     wanted = to_dict(spec_config(spec, base_overrides))

@@ -96,7 +96,7 @@ def run_grid(
             ``reuse`` folder that holds no grid or is this grid's own.
         RuntimeError: ``ray_address`` given, and Ray is not installed or cannot connect.
     """
-    from drmpc.config_io import to_dict
+    from drmpc.core.config_io import to_dict
 
     ray = _import_ray(ray_address) if ray_address is not None else None
     if ray_cpus < 1:
@@ -296,7 +296,7 @@ def _write_grid_json(
     the write hold the grid folder's ``.lock``, so that two grid processes on one folder
     never write over each other's news.
     """
-    from drmpc.rl.io import atomic_write_json
+    from drmpc.core.files import atomic_write_json
 
     root.mkdir(parents=True, exist_ok=True)
     with _waiting_lock(root / LOCK_FILE):

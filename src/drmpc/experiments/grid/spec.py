@@ -278,7 +278,7 @@ def _seeds(seeds: int | Iterable[int]) -> list[int]:
 
 def spec_config(spec: RunSpec, base_overrides: Mapping[str, Any] | None = None) -> ExperimentConfig:
     """The experiment config of ``spec``: defaults, then ``base_overrides``, then its own."""
-    from drmpc.config_io import apply_overrides
+    from drmpc.core.config_io import apply_overrides
     from drmpc.rl.trainer import ExperimentConfig, TrainConfig
 
     cfg = ExperimentConfig(train=TrainConfig(model=spec.model, steps=spec.steps, seed=spec.seed))

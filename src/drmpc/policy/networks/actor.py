@@ -10,6 +10,7 @@ import torch
 import torch.nn.functional as F  # noqa: N812
 from torch import Tensor, nn
 
+from drmpc.core.config import ObservationConfig
 from drmpc.policy.config import (
     DRMPCConfig,
     NetworkConfig,
@@ -17,7 +18,6 @@ from drmpc.policy.config import (
 from drmpc.policy.networks.encoder import Encoder
 from drmpc.policy.networks.ensemble import EnsembleMLP, shrink_output
 from drmpc.policy.networks.inputs import EncoderInputs, as_inputs
-from drmpc.sim.config import ObservationConfig
 
 _LOG2 = math.log(2.0)
 

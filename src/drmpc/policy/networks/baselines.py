@@ -8,6 +8,7 @@ from typing import NamedTuple
 import torch
 from torch import Tensor, nn
 
+from drmpc.core.config import ObservationConfig, RobotConfig
 from drmpc.policy.config import (
     ACTION_DIM,
     NaiveDRLConfig,
@@ -18,7 +19,6 @@ from drmpc.policy.networks.actor import ActorStep, squashed_gaussian_log_prob
 from drmpc.policy.networks.encoder import Encoder
 from drmpc.policy.networks.ensemble import EnsembleMLP
 from drmpc.policy.networks.inputs import EncoderInputs, as_inputs
-from drmpc.sim.config import ObservationConfig, RobotConfig
 
 
 class GaussianActorOutput(NamedTuple):

@@ -7,6 +7,7 @@ from collections.abc import Mapping
 import torch
 from torch import Tensor, nn
 
+from drmpc.core.config import ObservationConfig
 from drmpc.policy.config import (
     ACTION_DIM,
     NetworkConfig,
@@ -14,7 +15,6 @@ from drmpc.policy.config import (
 from drmpc.policy.networks.encoder import Encoder
 from drmpc.policy.networks.ensemble import EnsembleLinear, EnsembleMLP, broadcast, ensemble_mlp_from
 from drmpc.policy.networks.inputs import EncoderInputs, as_inputs
-from drmpc.sim.config import ObservationConfig
 
 
 class DRMPCCritic(nn.Module):

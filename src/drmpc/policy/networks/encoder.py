@@ -8,13 +8,13 @@ import torch
 from torch import Tensor, nn
 from torch.profiler import record_function
 
+from drmpc.core.config import ObservationConfig
 from drmpc.policy.config import (
     NetworkConfig,
 )
 from drmpc.policy.networks.ensemble import EnsembleLinear, EnsembleMLP, broadcast
 from drmpc.policy.networks.inputs import EncoderInputs
 from drmpc.policy.networks.kernels import EnsembleGRU, slot_attention
-from drmpc.sim.config import ObservationConfig
 
 
 class HumanAvoidanceNetwork(nn.Module):

@@ -12,9 +12,10 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import ArrayLike
 
+from drmpc.core.config import CrowdConfig
 from drmpc.core.names import HUMAN_MODELS
-from drmpc.sim.config import CrowdConfig
-from drmpc.sim.humans.base import Arena, HumanModel, HumanPlan
+from drmpc.scenario.arena import Arena
+from drmpc.sim.humans.base import HumanModel, HumanPlan
 from drmpc.sim.humans.mixture import MixtureHumans, PathStandingHumans
 from drmpc.sim.humans.orca import OrcaHumans
 from drmpc.sim.humans.pedestrians import (
@@ -37,7 +38,6 @@ if TYPE_CHECKING:
 __all__ = [
     "BUILTIN_LOGS",
     "HUMAN_MODELS",
-    "Arena",
     "HumanModel",
     "HumanPlan",
     "MixtureHumans",

@@ -21,22 +21,6 @@ FloatArray = NDArray[np.float64]
 
 
 @dataclass(frozen=True)
-class Arena:
-    """Where roaming humans spawn and pick goals.
-
-    ``kind == "circle"``: the paper's crowd: spawn on a circle of ``radius`` about
-    ``center`` with the goal at the antipode, new goals on the same circle.
-    ``kind == "box"``: spawn points and goals drawn uniformly in ``bounds``
-    (xmin, ymin, xmax, ymax), used by custom scenarios' ``arena``.
-    """
-
-    kind: str
-    center: tuple[float, float] = (0.0, 0.0)
-    radius: float = 5.0
-    bounds: tuple[float, float, float, float] = (-5.0, -5.0, 5.0, 5.0)
-
-
-@dataclass(frozen=True)
 class HumanPlan:
     """Velocities the humans chose for this step.
 

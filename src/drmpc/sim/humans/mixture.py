@@ -1,6 +1,6 @@
 """Training beyond ORCA: a crowd model drawn per episode from a weighted mixture.
 
-:class:`MixtureHumans` holds one model per crowd of :class:`~drmpc.sim.config.
+:class:`MixtureHumans` holds one model per crowd of :class:`~drmpc.core.config.
 CrowdMixtureConfig` with a positive weight: the scenario's crowd moved by ORCA or by the
 social force model, people standing on the path ahead (:class:`PathStandingHumans`), and
 recorded pedestrians replayed through the arena. At every :meth:`MixtureHumans.reset` (a new
@@ -18,9 +18,10 @@ from collections.abc import Callable
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from drmpc.core.config import CrowdConfig
+from drmpc.scenario.arena import Arena
 from drmpc.scenario.path import Path
-from drmpc.sim.config import CrowdConfig
-from drmpc.sim.humans.base import Arena, FloatArray, HumanModel, HumanPlan
+from drmpc.sim.humans.base import FloatArray, HumanModel, HumanPlan
 from drmpc.sim.humans.orca import OrcaHumans
 from drmpc.sim.humans.pedestrians import builtin_log
 from drmpc.sim.humans.replay import ReplayHumans, ReplaySpec

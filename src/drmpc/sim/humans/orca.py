@@ -22,8 +22,9 @@ import numpy as np
 import pyrvo
 from numpy.typing import ArrayLike
 
-from drmpc.sim.config import CrowdConfig
-from drmpc.sim.humans.base import Arena, FloatArray, HumanPlan
+from drmpc.core.config import CrowdConfig
+from drmpc.scenario.arena import Arena
+from drmpc.sim.humans.base import FloatArray, HumanPlan
 from drmpc.sim.humans.spawn import RoamingHumans
 
 #: Sides of the polygon that stands in for a static human inside RVO2.

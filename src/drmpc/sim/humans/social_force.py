@@ -26,8 +26,9 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike
 
-from drmpc.sim.config import CrowdConfig
-from drmpc.sim.humans.base import Arena, FloatArray, HumanPlan
+from drmpc.core.config import CrowdConfig
+from drmpc.scenario.arena import Arena
+from drmpc.sim.humans.base import FloatArray, HumanPlan
 from drmpc.sim.humans.spawn import RoamingHumans
 
 

@@ -17,8 +17,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from drmpc.sim.config import CrowdConfig
-from drmpc.sim.humans.base import Arena, FloatArray, HumanModel, HumanPlan
+from drmpc.core.config import CrowdConfig
+from drmpc.scenario.arena import Arena
+from drmpc.sim.humans.base import FloatArray, HumanModel, HumanPlan
 
 #: Rejection-sampling budget per human at spawn before giving up with an error.
 MAX_SPAWN_TRIES = 1000

@@ -12,11 +12,11 @@ from pathlib import Path as FsPath
 
 import numpy as np
 
+from drmpc.env.crowd_env import PathCrowdEnv
 from drmpc.eval.runner import Policy
 from drmpc.obs.builder import Observation
 from drmpc.safety.heuristic import HeuristicPolicy
 from drmpc.safety.shield import make_heuristic
-from drmpc.sim.env import PathCrowdEnv
 
 BUILTIN_POLICIES = ("mpc", "orca", "heuristic")
 
@@ -54,7 +54,7 @@ def make_policy(name: str, env: PathCrowdEnv, sample: bool = False) -> Policy:
     if name == "mpc":
         return MPCPolicy()
     if name == "orca":
-        from drmpc.control.orca_robot import OrcaRobotPolicy
+        from drmpc.eval.orca_robot import OrcaRobotPolicy
 
         return OrcaRobotPolicy(env)
     if name == "heuristic":

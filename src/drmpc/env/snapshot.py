@@ -155,9 +155,25 @@ def snapshot(obj: Any) -> dict[str, Any]:
     return enc.attrs(obj, [], 0)
 
 
+# Where types named by snapshots written before the package's layers were reorganised live
+# now, so that a run checkpointed then still resumes.
+_MOVED_MODULES = {
+    "drmpc." + "sim.config": "drmpc.core.config",
+    "drmpc." + "sim.geometry": "drmpc.core.geometry",
+    "drmpc." + "sim.env_config": "drmpc.env.config",
+    "drmpc." + "sim.env": "drmpc.env.crowd_env",
+    "drmpc." + "sim.snapshot": "drmpc.env.snapshot",
+    "drmpc." + "control.orca_robot": "drmpc.eval.orca_robot",
+    "drmpc." + "policies": "drmpc.eval.policies",
+}
+_MOVED_TYPES = {"drmpc." + "sim.humans.base:Arena": "drmpc.scenario.arena:Arena"}
+
+
 def _frozen_type(name: str) -> type:
     """The frozen dataclass a snapshot names; only ``drmpc.*`` ones are accepted."""
-    module, _, qualname = str(name).partition(":")
+    name = _MOVED_TYPES.get(str(name), str(name))
+    module, _, qualname = name.partition(":")
+    module = _MOVED_MODULES.get(module, module)
     if not module.startswith("drmpc.") or not qualname:
         raise ValueError(f"snapshot names a type outside drmpc: {name!r}")
     try:
@@ -240,7 +256,7 @@ class _Decoder:
             return new
         if kind == "frozen":
             cls = _frozen_type(enc["type"])
-            obj = object.__new__(cls)
+            obj: Any = object.__new__(cls)
             same = type(current) is cls
             for name, v in enc["fields"].items():
                 object.__setattr__(

@@ -14,11 +14,11 @@ from typing import TYPE_CHECKING
 import numpy as np
 import pyrvo
 
-from drmpc.sim.geometry import wrap_scalar
+from drmpc.core.geometry import wrap_scalar
 
 if TYPE_CHECKING:
+    from drmpc.env.crowd_env import PathCrowdEnv
     from drmpc.obs.builder import Observation
-    from drmpc.sim.env import PathCrowdEnv
 
 
 @dataclass(frozen=True)

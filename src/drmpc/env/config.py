@@ -5,8 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from drmpc.control.mpc_config import MPCConfig
-from drmpc.safety.detour import HeuristicOptions
-from drmpc.sim.config import (
+from drmpc.core.config import (
     CrowdConfig,
     ObservationConfig,
     PerceptionConfig,
@@ -14,6 +13,7 @@ from drmpc.sim.config import (
     RobotConfig,
     TerminationConfig,
 )
+from drmpc.safety.detour import HeuristicOptions
 
 OUTCOMES = ("success", "end_deviation", "safety_human", "safety_corridor", "actuation", "timeout")
 """Every episode ends in exactly one of these (``timeout`` only on truncation)."""

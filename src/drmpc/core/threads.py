@@ -42,12 +42,3 @@ def resolve_threads(requested: int) -> int:
     if requested < 0:
         raise ValueError(f"train.threads must be >= 0 (0 = auto), got {requested}")
     return requested if requested > 0 else AUTO_TORCH_THREADS
-
-
-def configure_torch_threads(requested: int) -> int:
-    """Set torch's intra-op thread count from a ``threads`` setting; returns the count used."""
-    import torch
-
-    n = resolve_threads(requested)
-    torch.set_num_threads(n)
-    return n

@@ -20,14 +20,14 @@ from numpy.typing import NDArray
 
 from drmpc.control.mpc import MPCTracker
 from drmpc.control.mpc_config import MPCResult
+from drmpc.core.config import (
+    PerceptionConfig,
+)
+from drmpc.core.geometry import unicycle_arc_scalar, wrap_scalar
+from drmpc.env.config import EnvConfig, _Episode
 from drmpc.obs.builder import Observation, ObservationBuilder, observation_space
 from drmpc.scenario.path import Localisation, Path
 from drmpc.scenario.spec import ScenarioSpec, load_scenario
-from drmpc.sim.config import (
-    PerceptionConfig,
-)
-from drmpc.sim.env_config import EnvConfig, _Episode
-from drmpc.sim.geometry import unicycle_arc_scalar, wrap_scalar
 from drmpc.sim.humans import make_human_model
 from drmpc.sim.humans.base import HumanModel, HumanPlan
 from drmpc.sim.humans.replay import ReplaySpec

@@ -1,0 +1,89 @@
+"""Checkpoint files: tensors, numpy arrays and plain containers, loaded without running code.
+
+Checkpoints are shared between people, so loading never executes code from the file:
+``torch.load(..., weights_only=True)`` accepts only tensors and plain containers.  Writes go
+through :mod:`drmpc.core.files`' atomic rename.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from drmpc.core.files import CheckpointError, atomic_write
+
+CHECKPOINT_FORMAT = 1
+"""Version of the checkpoint layout; bumped when it changes incompatibly."""
+
+
+def to_storable(obj: Any) -> Any:
+    """Convert numpy arrays (recursively) to tensors so ``weights_only`` loading accepts them."""
+    if isinstance(obj, np.ndarray):
+        # np.array, not np.ascontiguousarray, which turns 0-d arrays into 1-d ones.
+        return {"__ndarray__": torch.from_numpy(np.array(obj, order="C", copy=True))}
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, Mapping):
+        # Keys stay as they are: optimiser state dicts are keyed by parameter index (int).
+        return {k: to_storable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return (
+            [to_storable(v) for v in obj]
+            if isinstance(obj, list)
+            else {"__tuple__": [to_storable(v) for v in obj]}
+        )
+    return obj
+
+
+def from_storable(obj: Any) -> Any:
+    """Inverse of :func:`to_storable`."""
+    if isinstance(obj, dict):
+        if "__ndarray__" in obj and len(obj) == 1:
+            return obj["__ndarray__"].numpy().copy()
+        if "__tuple__" in obj and len(obj) == 1:
+            return tuple(from_storable(v) for v in obj["__tuple__"])
+        return {k: from_storable(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [from_storable(v) for v in obj]
+    return obj
+
+
+def save_checkpoint(path: str | Path, payload: Mapping[str, Any]) -> None:
+    """Atomically save ``payload`` (tensors, numpy arrays and plain containers)."""
+    data = {"format": CHECKPOINT_FORMAT, **to_storable(dict(payload))}
+    atomic_write(Path(path), lambda f: torch.save(data, f))
+
+
+def load_checkpoint(path: str | Path, kind: str | None = None) -> dict[str, Any]:
+    """Load a checkpoint safely.
+
+    Args:
+        path: the file.
+        kind: expected value of the payload's ``"kind"`` field, or ``None`` for any.
+
+    Raises:
+        CheckpointError: missing, corrupt or not a drmpc checkpoint, or of another kind.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise CheckpointError(f"checkpoint {p} does not exist")
+    try:
+        data = torch.load(p, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises many types for corrupt files
+        # torch's own message for a non-checkpoint suggests weights_only=False: never do that.
+        raise CheckpointError(
+            f"checkpoint {p} is corrupt or not a drmpc checkpoint "
+            f"(unreadable as a safe torch file: {type(exc).__name__})"
+        ) from exc
+    if not isinstance(data, dict) or data.get("format") != CHECKPOINT_FORMAT:
+        raise CheckpointError(
+            f"checkpoint {p} is not a drmpc checkpoint (format {CHECKPOINT_FORMAT})"
+        )
+    data = from_storable(data)
+    if kind is not None and data.get("kind") != kind:
+        raise CheckpointError(f"checkpoint {p} holds a {data.get('kind')!r}, expected a {kind!r}")
+    return data

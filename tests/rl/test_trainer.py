@@ -302,3 +302,32 @@ def test_temporaries_of_a_killed_write_are_removed_at_the_next_start(tmp_path):
     (run / "notes.tmp").write_text("not ours")
     Trainer(small(steps=10), run, progress=False)
     assert not any(f.exists() for f in stale) and (run / "notes.tmp").exists()
+
+
+@pytest.mark.parametrize("episode_ends", ["terminal", "continue"])
+def test_episode_ends_decide_what_an_end_stores(tmp_path, episode_ends):
+    cfg = small(steps=150, updates_per_step=0, episode_ends=episode_ends)
+    trainer = Trainer(cfg, tmp_path / "run", progress=False)
+    trainer.run()
+    buf, n = trainer.buffer, len(trainer.buffer)
+    # s' of every transition against s of the next one: they differ only across an end that
+    # the buffer stores as it happened (terminal), never when ends lead into the reset state.
+    chained = np.array(
+        [
+            all(np.array_equal(buf.next_obs[k][i], buf.obs[k][i + 1]) for k in buf.obs)
+            for i in range(n - 1)
+        ]
+    )
+    ends = len(trainer.episode_returns)
+    assert ends >= 2, "the run must cross episode ends to test them"
+    if episode_ends == "continue":
+        assert chained.all()
+        assert not buf.terminated[:n].any()
+    else:
+        assert (~chained).sum() == ends
+        assert buf.terminated[:n].sum() >= 1
+
+
+def test_unknown_episode_ends_rejected(tmp_path):
+    with pytest.raises(ValueError, match="train.episode_ends"):
+        Trainer(small(episode_ends="sometimes"), tmp_path / "x", progress=False)

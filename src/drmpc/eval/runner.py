@@ -8,6 +8,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from drmpc.eval.termination import REFERENCE_DISCOUNT, raise_incentive
 from drmpc.obs.builder import Observation
 from drmpc.sim.env import PathCrowdEnv
 from drmpc.sim.rewards import REWARD_TERMS
@@ -69,6 +70,10 @@ class EpisodeRecord:
             person moving toward it: a replayed pedestrian walking into a robot that waits)
             or ``"moving"`` (every other raise: the robot faster than that, whichever way, or
             the person not closing in); ``None`` for any other outcome.
+        raise_incentive: per raise kind (``safety_human``, ``safety_corridor``), the steps at
+            which ending the episode with that raise would have returned more, at the
+            learner's discount, than carrying on as the policy did
+            (:func:`drmpc.eval.termination.raise_incentive`).
     """
 
     scenario: str
@@ -90,6 +95,7 @@ class EpisodeRecord:
     jerk: float = 0.0
     reward_terms: dict[str, float] = field(default_factory=dict)
     human_raise: str | None = None
+    raise_incentive: dict[str, int] = field(default_factory=dict)
 
 
 def raise_cause(env: PathCrowdEnv, robot_speed: float) -> str:
@@ -115,6 +121,7 @@ def run_episode(
     leg: int,
     on_frame: Callable[[np.ndarray], None] | None = None,
     on_step: StepCallback | None = None,
+    discount: float = REFERENCE_DISCOUNT,
 ) -> EpisodeRecord:
     """Run one episode from a fresh reset and record its outcome.
 
@@ -126,6 +133,7 @@ def run_episode(
         on_frame: receives every rendered frame.
         on_step: receives every step's ``(obs, reward, next_obs, terminated, truncated,
             info)`` (the executed action is ``info["executed_action"]``).
+        discount: the learner's discount, for :attr:`EpisodeRecord.raise_incentive`.
     """
     obs, _ = env.reset(seed=seed, options={"leg": leg})
     policy.reset()
@@ -141,6 +149,7 @@ def run_episode(
     poses = [env.pose]
     speeds: list[float] = []
     terms = dict.fromkeys(REWARD_TERMS, 0.0)
+    rewards: list[float] = []
     contact = env.config.robot.radius + env.config.crowd.radius
     while True:
         action = policy.act(obs, env)
@@ -152,6 +161,7 @@ def run_episode(
         poses.append(env.pose)
         speeds.append(float(info["executed_action"][0]))
         total_reward += reward
+        rewards.append(float(reward))
         for k in terms:
             terms[k] += float(info[f"reward/{k}"])
         total_dev += info["deviation"]
@@ -194,7 +204,18 @@ def run_episode(
         jerk=jerk,
         reward_terms=terms,
         human_raise=cause,
+        raise_incentive=raise_incentive(rewards, raise_penalties(env), discount),
     )
+
+
+RAISE_KINDS = ("safety_human", "safety_corridor")
+"""The terminal raises whose penalty :attr:`EpisodeRecord.raise_incentive` compares against."""
+
+
+def raise_penalties(env: PathCrowdEnv) -> dict[str, float]:
+    """The terminal penalty of each raise kind under the environment's reward."""
+    r = env.config.reward
+    return {"safety_human": r.human_collision, "safety_corridor": r.corridor_collision}
 
 
 def time_to_collision(env: PathCrowdEnv, contact: float) -> float:
@@ -282,6 +303,10 @@ def summarise(records: Sequence[EpisodeRecord]) -> dict[str, Any]:
     steps = sum(r.steps for r in records)
     out["return"] = float(np.mean([r.reward for r in records])) if n else 0.0
     out["return_per_step"] = float(sum(r.reward for r in records) / steps) if steps else 0.0
+    out["raise_incentive"] = {
+        k: float(sum(r.raise_incentive.get(k, 0) for r in records) / steps) if steps else 0.0
+        for k in RAISE_KINDS
+    }
     out["return_terms"] = {
         k: float(np.mean([r.reward_terms.get(k, 0.0) for r in records])) if n else 0.0
         for k in REWARD_TERMS

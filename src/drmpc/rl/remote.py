@@ -59,6 +59,7 @@ from drmpc.rl.trainer import (
     policy_payload,
     refit_ood,
     stored_action,
+    stored_end,
     validate,
 )
 from drmpc.rl.validate import InvalidTransitionError, transition_limits
@@ -553,12 +554,17 @@ class SimActor:
                 if in_dist is not None:
                     extra["ood/in_distribution"] = float(in_dist)
                     extra["ood/overridden"] = float(overridden)
+                ended = terminated or truncated
+                reset_obs = env.reset(options={"soft": True})[0] if ended else None
+                s2, term = stored_end(
+                    cfg.train.episode_ends, terminated, truncated, next_obs, reset_obs
+                )
                 tr = Transition(
                     obs=obs,
                     action=stored_action(agent, action, decision, executed),
                     reward=float(reward),
-                    next_obs=next_obs,
-                    terminated=bool(terminated),
+                    next_obs=s2,
+                    terminated=term,
                     executed_action=np.asarray(executed, dtype=np.float64),
                     cell=int(decision.cell),
                     outcome=info["outcome"],
@@ -567,10 +573,7 @@ class SimActor:
                 new = link.send(tr)
                 if new is not None and new.version > version:
                     version, swaps = self._swap(agent, detector, new), swaps + 1
-                if terminated or truncated:
-                    obs, _ = env.reset(options={"soft": True})
-                else:
-                    obs = next_obs
+                obs = reset_obs if reset_obs is not None else next_obs
             ok = True
         finally:
             # After a failure the learner may be gone: do not wait to say goodbye.

@@ -77,6 +77,13 @@ class TrainConfig:
             one: a second thread gains little at the paper's sizes and collapses beside
             other programs).
         tensorboard: also write TensorBoard event files.
+        episode_ends: what an episode's end means to the learner. ``terminal`` (the paper's
+            and the reference code's MDP): a raise or the goal is terminal, its return stops
+            there; ``continue``: the task is continuous, so every end is a transition into
+            the soft-reset state and the learner bootstraps through it. With ``terminal``,
+            discount 0.95 and the dense disturbance term, ending the return with a -15 or -10
+            raise is worth more than carrying on in about a fifth of MPC's states
+            (``drmpc.eval.termination`` measures it), which is what the learner finds.
     """
 
     model: str = "dr-mpc"
@@ -94,6 +101,34 @@ class TrainConfig:
     device: str = "cpu"
     threads: int = 0
     tensorboard: bool = True
+    episode_ends: str = "terminal"
+
+
+EPISODE_ENDS = ("terminal", "continue")
+"""Values of :attr:`TrainConfig.episode_ends`."""
+
+
+def stored_end(
+    episode_ends: str,
+    terminated: bool,
+    truncated: bool,
+    next_obs: Observation,
+    reset_obs: Observation | None,
+) -> tuple[Observation, bool]:
+    """The ``(s', terminated)`` a transition stores, per :attr:`TrainConfig.episode_ends`.
+
+    Args:
+        episode_ends: ``terminal`` or ``continue``.
+        terminated: the environment ended the episode (raise, goal, actuation).
+        truncated: the episode timed out.
+        next_obs: the observation the step returned.
+        reset_obs: the observation after the soft reset that follows an end (``None`` when
+            the episode goes on).
+    """
+    if episode_ends == "continue" and (terminated or truncated):
+        assert reset_obs is not None, "an episode end is followed by a soft reset"
+        return reset_obs, False
+    return next_obs, bool(terminated)
 
 
 @dataclass(frozen=True)
@@ -128,6 +163,10 @@ def validate(cfg: ExperimentConfig) -> None:
     ):
         if getattr(t, name) < 1:
             raise ValueError(f"train.{name} must be at least 1, got {getattr(t, name)}")
+    if t.episode_ends not in EPISODE_ENDS:
+        raise ValueError(
+            f"train.episode_ends must be one of {', '.join(EPISODE_ENDS)}, got {t.episode_ends!r}"
+        )
     if t.updates_per_step < 0 or t.warmup_steps < 0:
         raise ValueError("train.updates_per_step and train.warmup_steps must be >= 0")
     if not t.checkpoint_minutes >= 0.0:
@@ -471,12 +510,15 @@ class Trainer:
             self.rolling.departed.append(departed)
             if overridden is not None:
                 self._count_cvmm(overridden, decision, executed)
+            ended = terminated or truncated
+            reset_obs = self.env.reset(options={"soft": True})[0] if ended else None
+            s2, term = stored_end(t.episode_ends, terminated, truncated, next_obs, reset_obs)
             self.buffer.add(
                 self.obs,
                 stored_action(self.agent, action, decision, executed),
                 reward,
-                next_obs,
-                terminated,
+                s2,
+                term,
                 executed_action=executed,
                 cell=decision.cell,
             )
@@ -485,10 +527,10 @@ class Trainer:
             for k in REWARD_TERMS:
                 self.rolling.terms[k].append(info[f"reward/{k}"])
             self.episode_return += reward
-            if terminated or truncated:
+            if reset_obs is not None:
                 self.episode_returns.append(self.episode_return)
                 self.episode_return = 0.0
-                self.obs, _ = self.env.reset(options={"soft": True})
+                self.obs = reset_obs
             else:
                 self.obs = next_obs
             tu = time.perf_counter()

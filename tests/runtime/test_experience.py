@@ -17,12 +17,7 @@ from drmpc.env.crowd_env import PathCrowdEnv
 from drmpc.policy.checkpoint import load_policy_checkpoint
 from drmpc.policy.store import save_checkpoint
 from drmpc.rl.agents import make_agent
-from drmpc.rl.trainer import (
-    ExperimentConfig,
-    TrainConfig,
-    choose_action,
-    policy_payload,
-)
+from drmpc.rl.trainer import ExperimentConfig, TrainConfig, choose_action, policy_payload
 from drmpc.runtime import Controller, ControllerConfig
 from drmpc.runtime.experience import ExperienceConfig, TransitionBuilder
 from drmpc.runtime.experience_log import ExperienceLogWriter, load_transitions

@@ -21,12 +21,7 @@ from drmpc.core.names import MODELS
 def cmd_train(args: argparse.Namespace) -> int:
     """``drmpc train``: train in the simulator (or offline with ``--from-log``)."""
     from drmpc.core.config_io import apply_overrides, overrides_from_args
-    from drmpc.rl.trainer import (
-        ExperimentConfig,
-        TrainConfig,
-        Trainer,
-        TrainingInterruptedError,
-    )
+    from drmpc.rl.trainer import ExperimentConfig, TrainConfig, Trainer, TrainingInterruptedError
 
     if args.from_log or (args.resume and _is_offline_run(args.resume)):
         return _train_offline(args)

@@ -63,10 +63,9 @@ from drmpc.rl.trainer import (
     learn,
     policy_payload,
     refit_ood,
-    stored_action,
-    stored_end,
     validate,
 )
+from drmpc.rl.transitions import stored_action, stored_end
 from drmpc.rl.validate import InvalidTransitionError, transition_limits
 from drmpc.runtime.streaming import RobotLink, StreamConfig, endpoints
 from drmpc.runtime.wire import MAX_HEADER_BYTES, PolicyWeights, Transition, encode_weights

@@ -43,6 +43,7 @@ from drmpc.rl.interrupt import TrainingInterruptedError, stop_requests
 from drmpc.rl.metrics_log import MetricsLog
 from drmpc.rl.provenance import machine_changes, machine_info
 from drmpc.rl.rolling import CVMM_COUNTS, DEPART_TOLERANCE, Rolling
+from drmpc.rl.transitions import EPISODE_ENDS, stored_action, stored_end
 from drmpc.safety.ood import KNNOODDetector, OODConfig
 from drmpc.safety.shield import SafetyShield, ShieldOutcome, make_heuristic, threshold_progress
 from drmpc.sim.rewards import REWARD_TERMS
@@ -99,33 +100,6 @@ class TrainConfig:
     threads: int = 0
     tensorboard: bool = True
     episode_ends: str = "terminal"
-
-
-EPISODE_ENDS = ("terminal", "continue")
-"""Values of :attr:`TrainConfig.episode_ends`."""
-
-
-def stored_end(
-    episode_ends: str,
-    terminated: bool,
-    truncated: bool,
-    next_obs: Observation,
-    reset_obs: Observation | None,
-) -> tuple[Observation, bool]:
-    """The ``(s', terminated)`` a transition stores, per :attr:`TrainConfig.episode_ends`.
-
-    Args:
-        episode_ends: ``terminal`` or ``continue``.
-        terminated: the environment ended the episode (raise, goal, actuation).
-        truncated: the episode timed out.
-        next_obs: the observation the step returned.
-        reset_obs: the observation after the soft reset that follows an end (``None`` when
-            the episode goes on).
-    """
-    if episode_ends == "continue" and (terminated or truncated):
-        assert reset_obs is not None, "an episode end is followed by a soft reset"
-        return reset_obs, False
-    return next_obs, bool(terminated)
 
 
 @dataclass(frozen=True)
@@ -213,18 +187,6 @@ def choose_action(
         obs, decision.action, decision.embedding, threshold_progress(step, total_steps)
     )
     return outcome.action, decision, outcome
-
-
-def stored_action(
-    agent: Agent, action: np.ndarray, decision: Decision, executed: np.ndarray
-) -> np.ndarray:
-    """The action a transition stores for the learner.
-
-    The executed action after a safety override and for DR-MPC (whose blend is what ran);
-    otherwise the learner's own action (the residual correction for residual DRL).
-    """
-    overridden = not np.allclose(action, decision.action)
-    return executed if overridden or agent.is_drmpc else decision.learner_action
 
 
 def refit_ood(detector: KNNOODDetector, agent: Agent, buffer: ReplayBuffer) -> None:

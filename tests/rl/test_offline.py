@@ -9,7 +9,9 @@ from drmpc.core.config import ObservationConfig
 from drmpc.core.files import read_metrics
 from drmpc.env.config import EnvConfig
 from drmpc.env.crowd_env import PathCrowdEnv
+from drmpc.policy.config import NetworkConfig
 from drmpc.policy.store import load_checkpoint, save_checkpoint
+from drmpc.rl.agents import AgentConfig
 from drmpc.rl.offline import OfflineTrainer, fill_buffer
 from drmpc.rl.trainer import ExperimentConfig, TrainConfig
 from drmpc.runtime.experience_log import (
@@ -17,6 +19,8 @@ from drmpc.runtime.experience_log import (
     load_transitions,
     read_metadata,
 )
+
+TINY_AGENT = AgentConfig(network=NetworkConfig.tiny())
 
 SCENARIO = "examples/scenarios/empty/line-up.yaml"
 
@@ -32,7 +36,7 @@ def small(model="dr-mpc", **kw):
         threads=1,
         **kw,
     )
-    return ExperimentConfig(train=train)
+    return ExperimentConfig(train=train, agent=TINY_AGENT)
 
 
 @pytest.fixture(scope="module")

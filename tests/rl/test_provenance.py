@@ -3,9 +3,13 @@ import json
 import torch
 
 from drmpc.cli import main
+from drmpc.policy.config import NetworkConfig
 from drmpc.policy.store import load_checkpoint, save_checkpoint
+from drmpc.rl.agents import AgentConfig
 from drmpc.rl.provenance import NUMERIC_FIELDS, _cpuinfo, machine_changes, machine_info
 from drmpc.rl.trainer import ExperimentConfig, TrainConfig, Trainer
+
+TINY_AGENT = AgentConfig(network=NetworkConfig.tiny())
 
 
 def test_cpuinfo_reads_the_first_processor_only(tmp_path):
@@ -52,7 +56,7 @@ def _small_run(out):
         model="dr-mpc", steps=40, batch_size=8, warmup_steps=10, checkpoint_every=20,
         log_every=10, window=20, tensorboard=False, threads=1,
     )  # fmt: skip
-    Trainer(ExperimentConfig(train=train), out, progress=False).run()
+    Trainer(ExperimentConfig(train=train, agent=TINY_AGENT), out, progress=False).run()
     return out / "checkpoint.pt"
 
 

@@ -18,9 +18,13 @@ import pytest
 import torch
 
 from drmpc.core.files import read_metrics
+from drmpc.policy.config import NetworkConfig
 from drmpc.policy.store import load_checkpoint
+from drmpc.rl.agents import AgentConfig
 from drmpc.rl.trainer import ExperimentConfig, TrainConfig, Trainer
 from drmpc.safety.ood import OODConfig
+
+TINY_AGENT = AgentConfig(network=NetworkConfig.tiny())
 
 # Wall-clock values: the MPC's solve time in the simulator snapshot, the machine description.
 UNTIMED = ("solve_time", "machine")
@@ -46,7 +50,7 @@ def tiny(model: str, steps: int, seed: int, checkpoint_every: int, **kw: Any) ->
         threads=1,
         **kw,
     )
-    return ExperimentConfig(train=train, ood=ood)
+    return ExperimentConfig(train=train, ood=ood, agent=TINY_AGENT)
 
 
 def assert_bitwise_equal(a: Any, b: Any, where: str = "") -> None:

@@ -8,8 +8,12 @@ import torch
 from drmpc.core.files import CheckpointError, read_metrics
 from drmpc.env.crowd_env import PathCrowdEnv
 from drmpc.eval.policies import make_policy
+from drmpc.policy.config import NetworkConfig
 from drmpc.policy.store import load_checkpoint
+from drmpc.rl.agents import AgentConfig
 from drmpc.rl.trainer import ExperimentConfig, TrainConfig, Trainer
+
+TINY_AGENT = AgentConfig(network=NetworkConfig.tiny())
 
 
 def small(model="dr-mpc", steps=120, **kw):
@@ -26,7 +30,7 @@ def small(model="dr-mpc", steps=120, **kw):
         threads=1,
         **kw,
     )
-    return ExperimentConfig(train=train)
+    return ExperimentConfig(train=train, agent=TINY_AGENT)
 
 
 class KilledError(Exception):

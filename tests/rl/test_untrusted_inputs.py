@@ -20,9 +20,13 @@ from drmpc.cli import main
 from drmpc.core.files import CheckpointError
 from drmpc.env.crowd_env import PathCrowdEnv
 from drmpc.policy.checkpoint import load_policy_checkpoint
+from drmpc.policy.config import NetworkConfig
 from drmpc.policy.store import load_checkpoint, save_checkpoint
+from drmpc.rl.agents import AgentConfig
 from drmpc.rl.trainer import ExperimentConfig, TrainConfig, Trainer
 from drmpc.runtime.experience_log import ExperienceLogWriter, load_transitions
+
+TINY_AGENT = AgentConfig(network=NetworkConfig.tiny())
 
 SCENARIO = "examples/scenarios/empty/line-up.yaml"
 
@@ -147,7 +151,11 @@ def _policy_file(tmp_path, model: str, steps: int = 12) -> str:
         model=model, steps=steps, seed=0, batch_size=4, warmup_steps=4, checkpoint_every=100,
         log_every=4, window=8, tensorboard=False, threads=1,
     )  # fmt: skip
-    return str(Trainer(ExperimentConfig(train=train), tmp_path / model, progress=False).run())
+    return str(
+        Trainer(
+            ExperimentConfig(train=train, agent=TINY_AGENT), tmp_path / model, progress=False
+        ).run()
+    )
 
 
 def test_checkpoints_with_nonfinite_weights_or_no_valid_ood_index_are_refused(tmp_path, capsys):
@@ -175,7 +183,7 @@ def test_checkpoints_with_nonfinite_weights_or_no_valid_ood_index_are_refused(tm
         ),
         "no vectors": (
             lambda d: d.update(ood={**d["ood"], "vectors": d["ood"]["vectors"][:0]}),
-            r"vectors must be an \(n >= 1, 64\) array",
+            rf"vectors must be an \(n >= 1, {TINY_AGENT.network.fused_dim}\) array",
         ),
         "nan weights": (
             lambda d: d.update(actor={**d["actor"], first: d["actor"][first] * float("nan")}),

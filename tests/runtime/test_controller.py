@@ -9,11 +9,15 @@ from drmpc.core.config import ObservationConfig, RobotConfig
 from drmpc.core.files import CheckpointError
 from drmpc.env.crowd_env import PathCrowdEnv
 from drmpc.eval.policies import make_policy
+from drmpc.policy.config import NetworkConfig
+from drmpc.rl.agents import AgentConfig
 from drmpc.rl.trainer import ExperimentConfig, TrainConfig, Trainer
 from drmpc.runtime import Command, Controller, ControllerConfig
 from drmpc.runtime.command import MODES
 from drmpc.runtime.controller import load_checkpoint_policy
 from drmpc.scenario.path import Path
+
+TINY_AGENT = AgentConfig(network=NetworkConfig.tiny())
 
 DT = 0.25
 LINE = [[0.0, 0.0], [10.0, 0.0]]
@@ -81,7 +85,7 @@ def checkpoint(request, tmp_path_factory):
         threads=1,
     )
     out = tmp_path_factory.mktemp(request.param)
-    return str(Trainer(ExperimentConfig(train=train), out, progress=False).run())
+    return str(Trainer(ExperimentConfig(train=train, agent=TINY_AGENT), out, progress=False).run())
 
 
 def test_checkpoint_matches_learned_policy(checkpoint):

@@ -103,6 +103,7 @@ class PolicyActor:
         self.kind = kind
         self.device = device
         self.obs_config = obs
+        self.fused_dim = config.network.fused_dim
         self._deterministic: InferenceFn | None = None
         self.actor = build_actor(kind, config, obs, robot).to(device)
         self.act_generator = torch.Generator(device).manual_seed(seed * 2 + 1)
@@ -159,7 +160,11 @@ class PolicyActor:
                 out.append(self.actor(t, True, 0.0).embedding.cpu().numpy())
             else:
                 out.append(self.actor(t, True).embedding.cpu().numpy())
-        return np.concatenate(out).astype(np.float32) if out else np.zeros((0, 64), np.float32)
+        return (
+            np.concatenate(out).astype(np.float32)
+            if out
+            else np.zeros((0, self.fused_dim), np.float32)
+        )
 
     def policy_state_dict(self) -> dict[str, Any]:
         """The actor's weights only (what a policy checkpoint shares)."""

@@ -199,7 +199,9 @@ def load_policy_checkpoint(
             "is missing or empty); the safety pipeline cannot run without one"
         )
     agent = PolicyActor(kind, actor_cfg, obs, robot, torch.device(device), seed=0)
-    detector = KNNOODDetector(ood_cfg) if kind == "dr-mpc-ood" else None
+    detector = (
+        KNNOODDetector(ood_cfg, actor_cfg.network.fused_dim) if kind == "dr-mpc-ood" else None
+    )
     apply_policy_weights(
         agent, detector, data.get("actor"), data.get("ood", {}), f"checkpoint {path}"
     )

@@ -153,6 +153,30 @@ class NetworkConfig:
             raise ValueError("gru_hidden must be divisible by hh_heads")
 
     @staticmethod
+    def tiny() -> NetworkConfig:
+        """Every width 8 to 16: networks that train fast enough for smoke runs and tests.
+
+        The architecture is the paper's (the same blocks, inputs and outputs); only the
+        widths shrink, so a tiny run exercises every code path. Not for results.
+        """
+        return NetworkConfig(
+            robot_hidden=(8,),
+            robot_embedding=8,
+            gru_hidden=8,
+            hh_heads=2,
+            rh_heads=1,
+            rh_dim=8,
+            crowd_hidden=(8,),
+            crowd_embedding=8,
+            path_hidden=(16,),
+            path_embedding=8,
+            fusion_hidden=(16,),
+            fused_dim=8,
+            head_hidden=(8,),
+            critic_hidden=(16,),
+        )
+
+    @staticmethod
     def input_dims(obs: ObservationConfig) -> InputDims:
         """Flattened input sizes for an observation layout (docs/interfaces.md)."""
         nodes = obs.nodes_behind + 1 + obs.nodes_ahead

@@ -270,7 +270,7 @@ class OfflineTrainer:
             "actor": self.agent.policy_state_dict(),
         }
         if t.model == "dr-mpc-ood":
-            detector = KNNOODDetector(self.cfg.ood)
+            detector = KNNOODDetector(self.cfg.ood, self.cfg.agent.network.fused_dim)
             n = len(self.buffer)
             s = {k: v[:n] for k, v in self.buffer.obs.items()}
             s2 = {k: v[:n] for k, v in self.buffer.next_obs.items()}

@@ -186,7 +186,11 @@ class LearnerService:
         # The agent needs no environment: make_agent reads only the env config.
         self.agent = make_agent(t.model, cfg.agent, cfg.env, None, self.device)
         self.buffer = ReplayBuffer(cfg.env.obs, t.buffer_capacity)
-        self.detector = KNNOODDetector(cfg.ood) if t.model == "dr-mpc-ood" else None
+        self.detector = (
+            KNNOODDetector(cfg.ood, cfg.agent.network.fused_dim)
+            if t.model == "dr-mpc-ood"
+            else None
+        )
         self.expected = observation_shapes(cfg.env.obs)
         self.rolling = Rolling(t.window)
         self.limits = transition_limits(cfg)
@@ -538,7 +542,11 @@ class SimActor:
             env = PathCrowdEnv(self.scenario or cfg.train.scenario, cfg.env)
             torch.manual_seed(self.seed)
             agent = make_agent(w.model, cfg.agent, cfg.env, env, self.device)
-            detector = KNNOODDetector(cfg.ood) if w.model == "dr-mpc-ood" else None
+            detector = (
+                KNNOODDetector(cfg.ood, cfg.agent.network.fused_dim)
+                if w.model == "dr-mpc-ood"
+                else None
+            )
             shield = env_shield(detector, env)
             self.agent = agent
             version = self._swap(agent, detector, w)

@@ -245,7 +245,7 @@ def policy_payload(
     if detector is not None:
         ood = detector.state_dict()
         if not ood and buffer is not None and len(buffer):
-            spare = KNNOODDetector(cfg.ood)
+            spare = KNNOODDetector(cfg.ood, cfg.agent.network.fused_dim)
             refit_ood(spare, agent, buffer)
             ood = spare.state_dict()
         payload["ood"] = ood
@@ -307,7 +307,9 @@ class Trainer:
         self.agent = make_agent(t.model, cfg.agent, cfg.env, self.env, self.device)
         self.buffer = ReplayBuffer(cfg.env.obs, t.buffer_capacity)
         self.use_ood = t.model == "dr-mpc-ood"
-        self.detector = KNNOODDetector(cfg.ood) if self.use_ood else None
+        self.detector = (
+            KNNOODDetector(cfg.ood, cfg.agent.network.fused_dim) if self.use_ood else None
+        )
         self.shield = env_shield(self.detector, self.env)
         self.rolling = Rolling(t.window)
         self.learner_sums: dict[str, float] = {}

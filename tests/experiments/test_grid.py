@@ -356,6 +356,10 @@ def test_table_grid_runs_only_the_chosen_rows_in_the_paper_order():
             "reuse folder no-such-grid holds no grid (grid.json missing)",
         ),
         (["--reuse", "no-such-grid", "--status"], "reuse folder no-such-grid holds no grid"),
+        (
+            ["--train.episode_ends", "sometimes"],
+            "train.episode_ends must be one of terminal, continue, got 'sometimes'",
+        ),
     ],
 )
 def test_cli_rejects_bad_partial_grids_in_one_line(tmp_path, capsys, argv, message):
@@ -717,3 +721,17 @@ def test_a_run_another_process_is_working_on_is_left_alone_and_shown_running(tmp
     # Released (the process ended): the run is free again.
     (status,) = grid_status([spec], tmp_path, base_overrides=FAST)
     assert status.state == "resumable"
+
+
+def test_cli_config_options_reach_every_run_of_the_grid(tmp_path, capsys):
+    out = tmp_path / "g"
+    argv = ["experiment", "table1", "--out", str(out), "--models", "dr-mpc", "--seeds", "1"]
+    argv += ["--steps", "30", "--episodes", "1", "--train.episode_ends", "continue"]
+    argv += ["--train.batch_size", "8", "--train.warmup_steps", "10"]
+    assert main(argv) == 0
+    saved = json.loads((out / "runs/dr-mpc-seed0/config.json").read_text())
+    assert saved["train"]["episode_ends"] == "continue"
+    assert saved["train"]["batch_size"] == 8
+    # The same grid asked for with the paper's setting is another grid: it is refused.
+    assert main(argv[:-6] + ["--train.batch_size", "8", "--train.warmup_steps", "10"]) == 2
+    assert "train.episode_ends: 'continue' there, 'terminal' here" in capsys.readouterr().err

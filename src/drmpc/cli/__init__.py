@@ -27,8 +27,9 @@ def build_parser(
     """The argument parser of ``drmpc``.
 
     Args:
-        with_train_options: add an option for every config field to ``train`` (imports
-            torch, so the other subcommands skip it to start fast).
+        with_train_options: add an option for every config field to ``train``, ``learner``
+            and ``experiment`` (imports torch, so the other subcommands skip it to start
+            fast).
         show_all: list the config-field options in ``--help`` (what ``--help-all`` asks).
     """
     parser = argparse.ArgumentParser(
@@ -38,7 +39,7 @@ def build_parser(
 
     episodes.add_parsers(sub, show_all)
     train.add_parser(sub, with_train_options, show_all)
-    experiments.add_parsers(sub)
+    experiments.add_parsers(sub, with_train_options, show_all)
     actor_learner.add_parsers(sub, with_config_options=with_train_options, show_all=show_all)
     return parser
 
@@ -49,7 +50,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     show_all = "--help-all" in argv
     argv = ["--help" if a == "--help-all" else a for a in argv]
     parser = build_parser(
-        with_train_options=bool(argv) and argv[0] in ("train", "learner"), show_all=show_all
+        with_train_options=bool(argv) and argv[0] in ("train", "learner", "experiment"),
+        show_all=show_all,
     )
     args = parser.parse_args(argv)
     try:

@@ -8,7 +8,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from drmpc.cli.common import CLIError, comma_list, eprint
+from drmpc.cli.common import CLIError, add_experiment_options, comma_list, eprint
+from drmpc.core.config_io import overrides_from_args
 from drmpc.core.names import MODELS
 
 
@@ -97,8 +98,17 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     out = Path(args.out or f"results/{args.table}")
     if out.exists() and not out.is_dir():
         raise CLIError(f"--out {out}: exists and is not a folder")
+    base = overrides_from_args(args)
+    if base:
+        from drmpc.experiments.grid.spec import spec_config
+        from drmpc.rl.trainer import validate
+
+        for spec in specs:  # a bad setting fails here, in one line, not in every run
+            validate(spec_config(spec, base))
     if args.status:
-        return print_grid_status(args.table, specs, baselines, out, args.episodes, args.reuse)
+        return print_grid_status(
+            args.table, specs, baselines, out, args.episodes, args.reuse, base_overrides=base
+        )
     t0 = time.perf_counter()
     result = run_grid(
         specs,
@@ -110,6 +120,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
         ray_address=args.ray,
         ray_cpus=args.ray_cpus,
         reuse=args.reuse,
+        base_overrides=base,
     )
     files = write_tables(out, args.table)
     eprint(
@@ -160,12 +171,16 @@ def print_grid_status(
     out: Path,
     episodes: int,
     reuse: Sequence[str] = (),
+    base_overrides: dict[str, Any] | None = None,
 ) -> int:
     """Print each run of a grid with its state, time spent and time left."""
     from drmpc.experiments.grid import grid_status
     from drmpc.experiments.table_format import format_duration
 
-    rows = grid_status(specs, out, eval_episodes=episodes, baselines=baselines, reuse=reuse)
+    rows = grid_status(
+        specs, out, eval_episodes=episodes, baselines=baselines, reuse=reuse,
+        base_overrides=base_overrides,
+    )  # fmt: skip
     complete = sum(r.state == "complete" for r in rows)
     copied = [r for r in rows if r.detail.startswith("reused from")]
     spent = sum(r.train_seconds for r in rows if r not in copied)
@@ -206,8 +221,15 @@ def print_grid_status(
     return 0
 
 
-def add_parsers(sub: Any) -> None:
-    """Add ``experiment``, ``screen`` and ``plot`` to ``drmpc``'s subparsers."""
+def add_parsers(sub: Any, with_config_options: bool = True, show_all: bool = False) -> None:
+    """Add ``experiment``, ``screen`` and ``plot`` to ``drmpc``'s subparsers.
+
+    Args:
+        sub: the subparsers.
+        with_config_options: give ``experiment`` an option for every experiment-config field
+            (``--train.episode_ends continue``), applied to every run of the grid.
+        show_all: list those options in ``--help`` (``drmpc experiment --help-all``).
+    """
     ex = sub.add_parser(
         "experiment",
         help="train and evaluate the grid of a paper table (models x seeds), then tabulate",
@@ -217,7 +239,9 @@ def add_parsers(sub: Any) -> None:
         "<out>/<table>.md, .csv and _curves.png. Re-running skips complete runs and resumes "
         "interrupted ones. 'stress' trains nothing: it evaluates --policies on paper and every "
         "stress scenario into <out>/stress.md, .csv and .json, keeping evaluations already "
-        "done.",
+        "done. Every config field is also an option applied to every run before its row's own "
+        "settings (--train.episode_ends continue, --env.heuristic.rule nearest); --help-all "
+        "lists them.",
     )
     ex.add_argument(
         "table",
@@ -300,6 +324,8 @@ def add_parsers(sub: Any) -> None:
         help="train nothing: print each run's state (complete, resumable at step N, ...), "
         "the training time spent and an estimate of the time left, and exit",
     )
+    if with_config_options:
+        add_experiment_options(ex, show_all)
     ex.set_defaults(func=cmd_experiment)
 
     sc = sub.add_parser(

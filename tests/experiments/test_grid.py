@@ -35,8 +35,15 @@ FAST = {
     "train.checkpoint_every": 20,
     "train.tensorboard": False,
     "train.threads": 1,
+    # What the command line pins for the paper's tables, so its grids and these agree.
+    "env.heuristic.rule": "nearest",
 }
 STEPS = 40
+
+
+def with_fast(kwargs):
+    """A grid call's keyword arguments with FAST on top of the base overrides it was given."""
+    return {**kwargs, "base_overrides": {**(kwargs.get("base_overrides") or {}), **FAST}}
 
 
 def test_table1_grid_has_four_models_per_seed_and_no_overrides():
@@ -210,7 +217,7 @@ def test_cli_prints_the_markdown_table_of_a_complete_grid(table1, monkeypatch, c
     root, _ = table1
     real = grid.run_grid
     # The fixture's runs are complete under FAST; with it the CLI must only tabulate them.
-    monkeypatch.setattr(grid, "run_grid", lambda *a, **k: real(*a, base_overrides=FAST, **k))
+    monkeypatch.setattr(grid, "run_grid", lambda *a, **k: real(*a, **with_fast(k)))
     argv = ["experiment", "table1", "--seeds", "1", "--steps", str(STEPS), "--episodes", "2",
             "--out", str(root)]  # fmt: skip
     assert main(argv) == 0
@@ -390,7 +397,7 @@ def test_parts_of_a_grid_add_up_and_the_table_says_how_many_seeds_each_row_has(
     root = tmp_path / "table1"
     shutil.copytree(src, root)  # the fixture's complete seed 0, as if from an earlier session
     real = grid.run_grid
-    monkeypatch.setattr(grid, "run_grid", lambda *a, **k: real(*a, base_overrides=FAST, **k))
+    monkeypatch.setattr(grid, "run_grid", lambda *a, **k: real(*a, **with_fast(k)))
     argv = ["experiment", "table1", "--models", "dr-mpc", "--seed-list", "1", "--steps",
             str(STEPS), "--episodes", "2", "--workers", "0", "--out", str(root)]  # fmt: skip
     assert main(argv) == 0
@@ -567,7 +574,7 @@ def test_cli_status_shows_what_reuse_would_copy_and_what_was_copied(
 
     t1, _ = table1
     real = grid.grid_status
-    monkeypatch.setattr(grid, "grid_status", lambda *a, **k: real(*a, base_overrides=FAST, **k))
+    monkeypatch.setattr(grid, "grid_status", lambda *a, **k: real(*a, **with_fast(k)))
     out = tmp_path / "t2"
     argv = ["experiment", "table2", "--models", "base", "--seeds", "1", "--steps", str(STEPS),
             "--episodes", "2", "--out", str(out), "--status", "--reuse", str(t1)]  # fmt: skip

@@ -4,7 +4,9 @@ import json
 import time
 
 import pytest
-from test_grid import FAST, STEPS  # tests/experiments is on sys.path (pytest's rootdir mode)
+
+# tests/experiments is on sys.path (pytest's rootdir mode)
+from test_grid import FAST, STEPS, with_fast
 
 from drmpc.cli import main
 from drmpc.core.files import read_metrics
@@ -156,7 +158,7 @@ def test_cli_on_ray_tabulates_part_of_a_grid(on_ray, monkeypatch, capsys):
 
     root, _, _ = on_ray
     real = grid.run_grid
-    monkeypatch.setattr(grid, "run_grid", lambda *a, **k: real(*a, base_overrides=FAST, **k))
+    monkeypatch.setattr(grid, "run_grid", lambda *a, **k: real(*a, **with_fast(k)))
     argv = ["experiment", "table1", "--models", "dr-mpc-ood,drl", "--seed-list", "0", "--steps",
             str(STEPS), "--episodes", "2", "--out", str(root), "--ray", "auto"]  # fmt: skip
     assert main(argv) == 0

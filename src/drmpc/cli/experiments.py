@@ -98,8 +98,10 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     out = Path(args.out or f"results/{args.table}")
     if out.exists() and not out.is_dir():
         raise CLIError(f"--out {out}: exists and is not a folder")
-    base = overrides_from_args(args)
-    if base:
+    from drmpc.experiments.grid import TABLE_SETTINGS
+
+    base = {**TABLE_SETTINGS.get(args.table, {}), **overrides_from_args(args)}
+    if overrides_from_args(args):
         from drmpc.experiments.grid.spec import spec_config
         from drmpc.rl.trainer import validate
 

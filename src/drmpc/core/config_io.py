@@ -43,7 +43,7 @@ def _strip_optional(tp: Any) -> tuple[Any, bool]:
     return tp, False
 
 
-def _convert(tp: Any, value: Any, where: str) -> Any:
+def _convert(tp: Any, value: Any, where: str, saved: bool = False) -> Any:
     base, optional = _strip_optional(tp)
     if value is None:
         if optional:
@@ -52,7 +52,7 @@ def _convert(tp: Any, value: Any, where: str) -> Any:
     if dataclasses.is_dataclass(base) and isinstance(base, type):
         if not isinstance(value, dict):
             raise ValueError(f"config field {where} must be a mapping, got {value!r}")
-        return from_dict(base, value, where)
+        return from_dict(base, value, where, saved=saved)
     origin = get_origin(base)
     if origin is tuple:
         args = get_args(base)
@@ -85,8 +85,18 @@ def _convert(tp: Any, value: Any, where: str) -> Any:
     return value
 
 
-def from_dict(cls: type[T], data: dict[str, Any], where: str = "") -> T:
+def from_dict(cls: type[T], data: dict[str, Any], where: str = "", saved: bool = False) -> T:
     """Build dataclass ``cls`` from ``data`` (missing keys keep their defaults).
+
+    Args:
+        cls: the config dataclass.
+        data: its fields, as plain data.
+        where: dotted name of ``data`` in the whole config, for error messages.
+        saved: ``data`` is a config a run saved (``config.json``, a checkpoint), which holds
+            every field that existed when it was written. A field missing from it was added
+            later, so it takes the value those runs ran with: the class's ``LEGACY`` entry
+            for it where the default has changed since, else the default. A config a person
+            writes (a scenario, an override file) leaves fields out to get the defaults.
 
     Raises:
         ValueError: an unknown key or a value of the wrong type, naming the field.
@@ -97,7 +107,17 @@ def from_dict(cls: type[T], data: dict[str, Any], where: str = "") -> T:
     if unknown:
         prefix = f"{where}." if where else ""
         raise ValueError(f"unknown config field {prefix}{unknown[0]}")
-    kwargs = {k: _convert(hints[k], v, f"{where}.{k}" if where else k) for k, v in data.items()}
+    kwargs = {
+        k: _convert(hints[k], v, f"{where}.{k}" if where else k, saved) for k, v in data.items()
+    }
+    if saved:
+        legacy: dict[str, Any] = getattr(cls, "LEGACY", {})
+        kwargs.update({k: v for k, v in legacy.items() if k not in data})
+        for k in names - set(kwargs):
+            base, _ = _strip_optional(hints[k])
+            if dataclasses.is_dataclass(base) and isinstance(base, type):
+                # A whole section added later: its own LEGACY entries apply too.
+                kwargs[k] = from_dict(base, {}, f"{where}.{k}" if where else k, saved=True)
     return cls(**kwargs)
 
 

@@ -121,7 +121,7 @@ def reference_levels(
         path = Path(d) / "config.json"
         if not path.is_file():
             raise FileNotFoundError(f"{path} does not exist")
-        configs.append(from_dict(ExperimentConfig, json.loads(path.read_text())))
+        configs.append(from_dict(ExperimentConfig, json.loads(path.read_text()), saved=True))
     cache_path = Path(cache) if cache is not None else None
     seen: dict[str, float] = {}
     if cache_path is not None and cache_path.is_file():

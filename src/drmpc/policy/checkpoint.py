@@ -177,17 +177,19 @@ def load_policy_checkpoint(
     try:
         if not isinstance(env, dict):
             raise ValueError("config field env must be a mapping")
-        obs = from_dict(ObservationConfig, env.get("obs", {}), "env.obs")
-        robot = from_dict(RobotConfig, env.get("robot", {}), "env.robot")
-        mpc = from_dict(MPCConfig, env.get("mpc", {}), "env.mpc")
-        term = from_dict(TerminationConfig, env.get("termination", {}), "env.termination")
-        crowd = from_dict(CrowdConfig, env.get("crowd", {}), "env.crowd")
+        obs = from_dict(ObservationConfig, env.get("obs", {}), "env.obs", saved=True)
+        robot = from_dict(RobotConfig, env.get("robot", {}), "env.robot", saved=True)
+        mpc = from_dict(MPCConfig, env.get("mpc", {}), "env.mpc", saved=True)
+        term = from_dict(
+            TerminationConfig, env.get("termination", {}), "env.termination", saved=True
+        )
+        crowd = from_dict(CrowdConfig, env.get("crowd", {}), "env.crowd", saved=True)
         section = cfg.get("agent", {})
         if not isinstance(section, dict):
             raise ValueError("config field agent must be a mapping")
         actor = {k: v for k, v in section.items() if k in ActorConfig.field_names()}
-        actor_cfg = from_dict(ActorConfig, actor, "agent")
-        ood_cfg = from_dict(OODConfig, cfg.get("ood", {}), "ood")
+        actor_cfg = from_dict(ActorConfig, actor, "agent", saved=True)
+        ood_cfg = from_dict(OODConfig, cfg.get("ood", {}), "ood", saved=True)
         node_spacing = float(env.get("node_spacing", 0.2))
     except (ValueError, TypeError, AttributeError) as exc:
         raise CheckpointError(f"checkpoint {path} has an unusable config: {exc}") from exc

@@ -166,7 +166,7 @@ class OfflineTrainer:
             offline = saved.pop("offline", None)
             if not isinstance(offline, dict):
                 raise ValueError(f"{cfg_path} is not the config of an offline (--from-log) run")
-            cfg = from_dict(ExperimentConfig, saved)
+            cfg = from_dict(ExperimentConfig, saved, saved=True)
             logs = [r["path"] for r in offline["logs"]]
             if _log_record(logs) != offline["logs"]:
                 raise ValueError(f"the experience logs of {self.out} changed since the run began")

@@ -463,7 +463,7 @@ def _resume_state(out: Path) -> tuple[ExperimentConfig, LearnerConfig, dict[str,
     for name in ("config.json", "learner.json", "checkpoint.pt"):
         if not (out / name).is_file():
             raise FileNotFoundError(f"cannot resume: {out / name} does not exist")
-    cfg = from_dict(ExperimentConfig, json.loads((out / "config.json").read_text()))
+    cfg = from_dict(ExperimentConfig, json.loads((out / "config.json").read_text()), saved=True)
     lc = from_dict(LearnerConfig, json.loads((out / "learner.json").read_text()))
     return cfg, lc, load_checkpoint(out / "checkpoint.pt", kind="learner-state")
 

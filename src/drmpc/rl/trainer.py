@@ -280,7 +280,7 @@ class Trainer:
             cfg_path = self.out / "config.json"
             if not cfg_path.is_file():
                 raise FileNotFoundError(f"cannot resume: {cfg_path} does not exist")
-            cfg = from_dict(ExperimentConfig, json.loads(cfg_path.read_text()))
+            cfg = from_dict(ExperimentConfig, json.loads(cfg_path.read_text()), saved=True)
             ckpt = self.out / "checkpoint.pt"
             if ckpt.is_file():
                 state = load_checkpoint(ckpt, kind="training-state")

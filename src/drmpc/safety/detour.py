@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, fields
+from typing import Any, ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -123,10 +124,14 @@ class HeuristicOptions:
             standing-people scenarios, 50 episodes each, and kept SR 1.00 / SHRR 0.00 on
             ``paper`` over 200 episodes, as ``nearest``; ``results/stress`` has the table)
             or ``nearest`` (paper Section V: the CVMM-safe backup closest to a_MPC, every
-            step afresh; Table I's committed runs were trained and evaluated with it:
-            ``--env.heuristic.rule nearest`` reproduces them).
+            step afresh; runs saved before this option existed were trained with it, and
+            read back so; ``--env.heuristic.rule nearest`` reproduces them).
         detour: the ``commit`` rule's parameters.
     """
+
+    LEGACY: ClassVar[dict[str, Any]] = {"rule": "nearest"}
+    """What configs saved before a field existed ran with, where the default has changed
+    (read by :func:`drmpc.core.config_io.from_dict` with ``saved=True``)."""
 
     rule: str = "commit"
     detour: DetourConfig = field(default_factory=DetourConfig)

@@ -156,7 +156,7 @@ def _execute_unchecked(job: _Job) -> RunResult:
     eval_s = time.perf_counter() - t0
     # Relative to the run folder, so a grid folder can be moved or shared.
     shown = job.policy if job.action == "baseline" else "final.pt"
-    meta = {**job.eval_meta, "policy": shown, "seconds": eval_s}
+    meta = {**job.eval_meta, "policy": shown, "seconds": eval_s, "env": job.eval_env}
     atomic_write_json(job.path / EVAL_FILE, {**summary, "evaluation": meta})
     if job.action != "baseline":
         timing = _read_json(timing_path) or {}
@@ -196,14 +196,18 @@ def _eval_meta(scenario: str, episodes: int, seed: int) -> dict[str, Any]:
     return {"scenario": scenario, "episodes": episodes, "seed": seed}
 
 
-def _eval_matches(path: Path, meta: Mapping[str, Any]) -> bool:
+def _eval_matches(
+    path: Path, meta: Mapping[str, Any], env: Mapping[str, Any] | None = None
+) -> bool:
     data = _read_json(path / EVAL_FILE)
     if data is None:
         return False
     got = data.get("evaluation", {})
     # Evaluations written before the summary had the episode return are redone, so that
-    # every row of a table has its Return.
-    return "return" in data and all(got.get(k) == v for k, v in meta.items())
+    # every row of a table has its Return; those written before the evaluation recorded its
+    # environment are kept as they are.
+    same_env = env is None or "env" not in got or _flatten(got["env"]) == _flatten(env)
+    return "return" in data and same_env and all(got.get(k) == v for k, v in meta.items())
 
 
 def _flatten(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
@@ -222,7 +226,7 @@ def _config_diff(saved: Mapping[str, Any], wanted: Mapping[str, Any]) -> list[st
     from drmpc.core.config_io import from_dict, to_dict
     from drmpc.rl.trainer import ExperimentConfig
 
-    a = _flatten(to_dict(from_dict(ExperimentConfig, dict(saved))))
+    a = _flatten(to_dict(from_dict(ExperimentConfig, dict(saved), saved=True)))
     b = _flatten(to_dict(from_dict(ExperimentConfig, dict(wanted))))
     return sorted(
         k for k in a.keys() | b.keys() if k not in IGNORED_FIELDS and a.get(k) != b.get(k)
@@ -266,7 +270,7 @@ def _plan_run(
     base_env = to_dict(spec_config(dataclasses.replace(spec, overrides=()), base_overrides).env)
     eval_env = {**wanted["env"], "reward": base_env["reward"]}
     if (path / "final.pt").is_file():
-        if _eval_matches(path, eval_meta):
+        if _eval_matches(path, eval_meta, eval_env):
             return None, RunResult(spec.run_id, spec.name, path, "skipped")
         action = "evaluate"
     elif (path / "checkpoint.pt").is_file() and saved is not None:

@@ -121,7 +121,7 @@ def run_grid(
     base_env = to_dict(spec_config(RunSpec("base", "dr-mpc", 0, 1), base_overrides).env)
     for b in baselines:
         path = root / "baselines" / b
-        if _eval_matches(path, eval_meta):
+        if _eval_matches(path, eval_meta, base_env):
             done[b] = RunResult(b, b, path, "skipped")
         else:
             jobs.append(_Job(b, b, path, "baseline", b, None, base_env, eval_meta, verbose))
@@ -179,7 +179,7 @@ def run_grid(
             if job.action != "baseline":
                 spec = specs_by_id[job.run_id]
                 return _plan_run(spec, root, base_overrides, eval_meta, verbose)
-            if _eval_matches(job.path, eval_meta):
+            if _eval_matches(job.path, eval_meta, job.eval_env):
                 return None, RunResult(job.run_id, job.name, job.path, "skipped")
             return job, None
 

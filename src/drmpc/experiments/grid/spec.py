@@ -15,6 +15,13 @@ TABLE1_MODELS = ("drl", "residual-drl", "dr-mpc", "dr-mpc-ood")
 """Table I's learned models, in the paper's row order."""
 
 
+TABLE_SETTINGS: dict[str, dict[str, Any]] = {
+    "table1": {"env.heuristic.rule": "nearest"},
+    "table2": {"env.heuristic.rule": "nearest"},
+}
+"""Settings a table's runs and baselines use unless the command line sets them: the paper's
+tables run the paper's heuristic rule (Section V), not the package's default."""
+
 TABLE1_BASELINES = ("mpc", "orca", "heuristic")
 """Non-learned policies evaluated beside Table I on the same episodes: MPC (the tracker
 DR-MPC starts from, so a learned row below it has learned nothing useful), ORCA (in the

@@ -269,3 +269,29 @@ def test_learner_settings_are_checked():
         LearnerConfig(max_message_bytes=10)
     with pytest.raises(ValueError, match="robot_address needs a tcp"):
         LearnerConfig(bind="ipc:///tmp/x", robot_address="127.0.0.1")
+
+
+def test_an_internal_error_writes_no_final_policy(tmp_path, monkeypatch):
+    cfg = cfg_tiny()
+    learner = LearnerService(cfg, tmp_path / "run", LearnerConfig(bind=f"ipc://{tmp_path}/l"))
+
+    def broken(tr):
+        raise RuntimeError("a bug in the learner")
+
+    monkeypatch.setattr(learner, "add", broken)
+    ctx = zmq.Context()
+    robot = ctx.socket(zmq.PUSH)
+    robot.connect(f"ipc://{tmp_path}/l")
+    robot.send_multipart(encode_transition(good_transition(cfg, 0), 10))
+    try:
+        with pytest.raises(RuntimeError, match="a bug in the learner"):
+            learner.serve()
+    finally:
+        ctx.destroy(linger=0)
+    assert not (tmp_path / "run/final.pt").exists()
+    # A stop that is not an error still ends the run with final.pt.
+    again = LearnerService(cfg, tmp_path / "run2", LearnerConfig(bind=f"ipc://{tmp_path}/m"))
+    stop = threading.Event()
+    stop.set()
+    assert again.serve(stop) == tmp_path / "run2/final.pt"
+    assert (tmp_path / "run2/final.pt").is_file()

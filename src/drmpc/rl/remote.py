@@ -135,7 +135,9 @@ class LearnerService:
 
     Stops after ``cfg.train.steps`` transitions, on the robot's ``bye``, when ``stop`` (of
     :meth:`serve`) is set, or on ``KeyboardInterrupt``; every stop writes ``final.pt``,
-    publishes the final weights and closes the sockets.
+    publishes the final weights and closes the sockets. An internal error closes the sockets
+    and re-raises without writing ``final.pt``: ``--resume`` continues from the last
+    checkpoint.
 
     Args:
         cfg: the experiment configuration (``train.steps`` is the number of transitions to
@@ -413,6 +415,7 @@ class LearnerService:
             from tqdm import tqdm
 
             bar = tqdm(total=t.steps, desc=f"learner {t.model}", unit="tr", dynamic_ncols=True)
+        failed = False
         try:
             self.publish()
             while self.transitions < t.steps and not (stop is not None and stop.is_set()):
@@ -434,10 +437,20 @@ class LearnerService:
                     self._republish()
                 elif kind == "bye":
                     break
+        except Exception:
+            # An internal error is not a stop: no final.pt that would look like a finished
+            # run, no last publication of weights the error may have left half updated. The
+            # last checkpoint stays the place to resume from.
+            failed = True
+            raise
         finally:
             if bar is not None:
                 bar.close()
-            final = self._finish()
+            if failed:
+                self.log.close()
+                self._close()
+            else:  # finished, stopped or interrupted (KeyboardInterrupt goes on afterwards)
+                final = self._finish()
         return final
 
     def _finish(self) -> Path:

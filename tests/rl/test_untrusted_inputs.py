@@ -202,3 +202,22 @@ def test_checkpoints_with_nonfinite_weights_or_no_valid_ood_index_are_refused(tm
     assert all(
         torch.equal(again.agent.actor.state_dict()[k], data["actor"][k]) for k in data["actor"]
     )
+
+
+def test_a_training_checkpoint_with_nan_weights_is_not_resumed(tmp_path, capsys):
+    train = TrainConfig(
+        model="dr-mpc", steps=12, seed=0, batch_size=4, warmup_steps=4, checkpoint_every=6,
+        log_every=4, window=8, tensorboard=False, threads=1,
+    )  # fmt: skip
+    run = tmp_path / "run"
+    Trainer(ExperimentConfig(train=train, agent=TINY_AGENT), run, progress=False).run()
+    state = load_checkpoint(run / "checkpoint.pt")
+    critic = state["agent"]["learner"]["critics"]
+    name = next(iter(critic))
+    critic[name] = critic[name] * float("nan")
+    save_checkpoint(run / "checkpoint.pt", {k: v for k, v in state.items() if k != "format"})
+    with pytest.raises(CheckpointError, match=r"agent/learner/critics/.* holds NaN or infinity"):
+        Trainer(ExperimentConfig(), run, resume=True, progress=False)
+    assert main(["train", "--resume", str(run)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "holds NaN or infinity; the run cannot resume" in err

@@ -32,14 +32,19 @@ import torch
 
 from drmpc.core.config_io import from_dict, to_dict
 from drmpc.core.files import atomic_write_json
-from drmpc.policy.store import load_checkpoint, save_checkpoint
+from drmpc.policy.store import save_checkpoint
 from drmpc.policy.threads import configure_torch_threads
 from drmpc.rl.agents import Agent
 from drmpc.rl.buffer import ReplayBuffer
 from drmpc.rl.metrics_log import MetricsLog
 from drmpc.rl.provenance import machine_changes, machine_info
 from drmpc.rl.trainer import ExperimentConfig, validate
-from drmpc.rl.validate import InvalidTransitionError, check_transition, transition_limits
+from drmpc.rl.validate import (
+    InvalidTransitionError,
+    check_transition,
+    load_resumable,
+    transition_limits,
+)
 from drmpc.runtime.experience_log import load_transitions, read_metadata
 from drmpc.safety.ood import KNNOODDetector
 
@@ -173,7 +178,7 @@ class OfflineTrainer:
             updates = int(offline["updates"])
             ckpt = self.out / "checkpoint.pt"
             if ckpt.is_file():
-                state = load_checkpoint(ckpt, kind=STATE_KIND)
+                state = load_resumable(ckpt, kind=STATE_KIND)
         validate(cfg)
         for p in logs:
             if not Path(p).is_file():

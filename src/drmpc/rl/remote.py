@@ -48,7 +48,7 @@ from drmpc.core.names import REMOTE_MODELS
 from drmpc.env.crowd_env import PathCrowdEnv
 from drmpc.obs.builder import observation_shapes
 from drmpc.policy.checkpoint import apply_policy_weights
-from drmpc.policy.store import load_checkpoint, save_checkpoint
+from drmpc.policy.store import save_checkpoint
 from drmpc.policy.threads import configure_torch_threads
 from drmpc.rl.agents import Agent, make_agent
 from drmpc.rl.buffer import ReplayBuffer
@@ -66,7 +66,7 @@ from drmpc.rl.trainer import (
     validate,
 )
 from drmpc.rl.transitions import stored_action, stored_end
-from drmpc.rl.validate import InvalidTransitionError, transition_limits
+from drmpc.rl.validate import InvalidTransitionError, load_resumable, transition_limits
 from drmpc.runtime.streaming import RobotLink, StreamConfig, endpoints
 from drmpc.runtime.wire import MAX_HEADER_BYTES, PolicyWeights, Transition, encode_weights
 from drmpc.safety.ood import KNNOODDetector
@@ -478,7 +478,7 @@ def _resume_state(out: Path) -> tuple[ExperimentConfig, LearnerConfig, dict[str,
             raise FileNotFoundError(f"cannot resume: {out / name} does not exist")
     cfg = from_dict(ExperimentConfig, json.loads((out / "config.json").read_text()), saved=True)
     lc = from_dict(LearnerConfig, json.loads((out / "learner.json").read_text()))
-    return cfg, lc, load_checkpoint(out / "checkpoint.pt", kind="learner-state")
+    return cfg, lc, load_resumable(out / "checkpoint.pt", kind="learner-state")
 
 
 # ------------------------------------------------------------------------ the simulated robot

@@ -34,7 +34,7 @@ from drmpc.env.crowd_env import PathCrowdEnv
 from drmpc.env.snapshot import restore, snapshot
 from drmpc.obs.builder import Observation
 from drmpc.policy.acting import Decision
-from drmpc.policy.store import load_checkpoint, save_checkpoint
+from drmpc.policy.store import save_checkpoint
 from drmpc.policy.threads import configure_torch_threads
 from drmpc.rl.agents import Agent, AgentConfig, make_agent
 from drmpc.rl.buffer import ReplayBuffer
@@ -44,6 +44,7 @@ from drmpc.rl.metrics_log import MetricsLog
 from drmpc.rl.provenance import machine_changes, machine_info
 from drmpc.rl.rolling import CVMM_COUNTS, DEPART_TOLERANCE, Rolling
 from drmpc.rl.transitions import EPISODE_ENDS, stored_action, stored_end
+from drmpc.rl.validate import load_resumable
 from drmpc.safety.ood import KNNOODDetector, OODConfig
 from drmpc.safety.shield import SafetyShield, ShieldOutcome, make_heuristic, threshold_progress
 from drmpc.sim.rewards import REWARD_TERMS
@@ -283,7 +284,7 @@ class Trainer:
             cfg = from_dict(ExperimentConfig, json.loads(cfg_path.read_text()), saved=True)
             ckpt = self.out / "checkpoint.pt"
             if ckpt.is_file():
-                state = load_checkpoint(ckpt, kind="training-state")
+                state = load_resumable(ckpt, kind="training-state")
                 self.start_step = int(state["step"])
             elif not restart:
                 raise FileNotFoundError(

@@ -40,12 +40,15 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
+from drmpc.core.files import CheckpointError
 from drmpc.env.config import OUTCOMES
+from drmpc.policy.store import load_checkpoint
 
 POSITION_LIMIT = 1e4
 """Metres: the largest position an observation may hold (the observation space's bound)."""
@@ -309,3 +312,20 @@ def first_nonfinite(state: Any, prefix: str = "") -> str | None:
             if found is not None:
                 return found
     return None
+
+
+def load_resumable(path: str | Path, kind: str) -> dict[str, Any]:
+    """Load a resumable checkpoint (``checkpoint.pt``) whose networks are all finite.
+
+    Raises:
+        CheckpointError: unreadable, of another kind, or networks or optimiser state that
+            hold NaN or an infinity (resuming would only spread them), naming the entry.
+    """
+    state = load_checkpoint(path, kind=kind)
+    bad = first_nonfinite(state.get("agent", {}), "agent")
+    if bad is not None:
+        raise CheckpointError(
+            f"checkpoint {path}: {bad} holds NaN or infinity; the run cannot resume from it "
+            "(start it over, or train on from one of its finite policy snapshots)"
+        )
+    return state

@@ -11,6 +11,7 @@ import numpy as np
 from drmpc.env.crowd_env import PathCrowdEnv
 from drmpc.eval.termination import REFERENCE_DISCOUNT, raise_incentive
 from drmpc.obs.builder import Observation
+from drmpc.rl.rolling import DEPART_TOLERANCE
 from drmpc.sim.rewards import REWARD_TERMS
 
 EVAL_SEED_OFFSET = 1_000_003
@@ -70,6 +71,10 @@ class EpisodeRecord:
             person moving toward it: a replayed pedestrian walking into a robot that waits)
             or ``"moving"`` (every other raise: the robot faster than that, whichever way, or
             the person not closing in); ``None`` for any other outcome.
+        departures: per band of the nearest person's edge distance during the step
+            (:data:`DISTANCE_BANDS`), ``[steps whose executed action departed from a_MPC,
+            steps]``: where a policy leaves the path tracker (MPC: never; a residual that is
+            on where nobody is near costs progress for nothing).
         raise_incentive: per raise kind (``safety_human``, ``safety_corridor``), the steps at
             which ending the episode with that raise would have returned more, at the
             learner's discount, than carrying on as the policy did
@@ -96,6 +101,7 @@ class EpisodeRecord:
     reward_terms: dict[str, float] = field(default_factory=dict)
     human_raise: str | None = None
     raise_incentive: dict[str, int] = field(default_factory=dict)
+    departures: dict[str, list[int]] = field(default_factory=dict)
 
 
 def raise_cause(env: PathCrowdEnv, robot_speed: float) -> str:
@@ -150,6 +156,7 @@ def run_episode(
     speeds: list[float] = []
     terms = dict.fromkeys(REWARD_TERMS, 0.0)
     rewards: list[float] = []
+    departures = {band: [0, 0] for band in DISTANCE_BANDS}
     contact = env.config.robot.radius + env.config.crowd.radius
     while True:
         action = policy.act(obs, env)
@@ -162,6 +169,12 @@ def run_episode(
         speeds.append(float(info["executed_action"][0]))
         total_reward += reward
         rewards.append(float(reward))
+        tally = departures[distance_band(float(info["min_human_distance"]))]
+        tally[1] += 1
+        a_mpc = np.asarray(prev["mpc_actions"][0], dtype=np.float64)
+        tally[0] += int(
+            np.abs(np.asarray(info["executed_action"]) - a_mpc).max() > DEPART_TOLERANCE
+        )
         for k in terms:
             terms[k] += float(info[f"reward/{k}"])
         total_dev += info["deviation"]
@@ -205,7 +218,20 @@ def run_episode(
         reward_terms=terms,
         human_raise=cause,
         raise_incentive=raise_incentive(rewards, raise_penalties(env), discount),
+        departures=departures,
     )
+
+
+DISTANCE_BANDS = ("<1 m", "1-2 m", "2-4 m", ">=4 m")
+"""Bands of the nearest person's edge distance that :attr:`EpisodeRecord.departures` uses."""
+
+
+def distance_band(distance: float) -> str:
+    """The :data:`DISTANCE_BANDS` label of an edge distance in metres."""
+    for edge, band in zip((1.0, 2.0, 4.0), DISTANCE_BANDS, strict=False):
+        if distance < edge:
+            return band
+    return DISTANCE_BANDS[-1]
 
 
 RAISE_KINDS = ("safety_human", "safety_corridor")
@@ -307,6 +333,7 @@ def summarise(records: Sequence[EpisodeRecord]) -> dict[str, Any]:
         k: float(sum(r.raise_incentive.get(k, 0) for r in records) / steps) if steps else 0.0
         for k in RAISE_KINDS
     }
+    out["departs_from_mpc"] = _departure_shares(records)
     out["return_terms"] = {
         k: float(np.mean([r.reward_terms.get(k, 0.0) for r in records])) if n else 0.0
         for k in REWARD_TERMS
@@ -331,6 +358,16 @@ def summarise_by_scenario(records: Sequence[EpisodeRecord]) -> dict[str, Any]:
     out["per_scenario"] = {
         name: summarise([r for r in records if r.scenario == name]) for name in names
     }
+    return out
+
+
+def _departure_shares(records: Sequence[EpisodeRecord]) -> dict[str, float | None]:
+    """Share of steps departing from a_MPC, over all steps and per distance band."""
+    dep = {b: sum(r.departures.get(b, [0, 0])[0] for r in records) for b in DISTANCE_BANDS}
+    steps = {b: sum(r.departures.get(b, [0, 0])[1] for r in records) for b in DISTANCE_BANDS}
+    total = sum(steps.values())
+    out: dict[str, float | None] = {"all": sum(dep.values()) / total if total else None}
+    out.update({b: dep[b] / steps[b] if steps[b] else None for b in DISTANCE_BANDS})
     return out
 
 

@@ -78,6 +78,8 @@ def test_simulate_json_contract():
         (["simulate", "--render", "/no/such/x.gif"], "folder /no/such does not exist"),
         (["simulate", "--log", "/no/such/x.mcap"], "--log /no/such/x.mcap: folder /no/such"),
         (["evaluate", "--policy", "/no/such.pt"], "no such file: /no/such.pt"),
+        (["evaluate", "--policy", "mpc", "--tanh-beta", "-0.2"], "applies to a DR-MPC checkpoint"),
+        (["evaluate", "--policy", "mpc", "--tanh-beta", "1"], "--tanh-beta must lie in (-1, 1)"),
     ],
 )
 def test_bad_input_is_one_line_no_traceback(args, needle):

@@ -8,6 +8,7 @@ import torch
 from drmpc.core.files import CheckpointError, read_metrics
 from drmpc.env.crowd_env import PathCrowdEnv
 from drmpc.eval.policies import make_policy
+from drmpc.policy.checkpoint import load_policy
 from drmpc.policy.config import NetworkConfig
 from drmpc.policy.store import load_checkpoint
 from drmpc.rl.agents import AgentConfig
@@ -336,3 +337,18 @@ def test_episode_ends_decide_what_an_end_stores(tmp_path, episode_ends):
 def test_unknown_episode_ends_rejected(tmp_path):
     with pytest.raises(ValueError, match="train.episode_ends"):
         Trainer(small(episode_ends="sometimes"), tmp_path / "x", progress=False)
+
+
+def test_a_checkpoint_evaluated_with_another_tanh_beta(tmp_path):
+    final = Trainer(small(steps=60), tmp_path / "run", progress=False).run()
+    env = PathCrowdEnv("paper")
+    with pytest.raises(ValueError, match="tanh_beta must lie in"):
+        load_policy(final, env, tanh_beta=-1.0)
+    policy = load_policy(final, env, tanh_beta=-0.999)
+    assert float(policy.agent.actor.tanh_beta().detach()) == pytest.approx(-0.999)
+    obs, _ = env.reset(seed=5)
+    for _ in range(20):
+        a = policy.act(obs, env)
+        # alpha = clip(alpha_raw - 0.999, 0, 1) <= 0.001 and |a_HA - a_MPC| <= 2 per component.
+        assert np.abs(a - obs["mpc_actions"][0]).max() <= 0.002 + 1e-9
+        obs, *_ = env.step(a)

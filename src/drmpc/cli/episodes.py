@@ -73,6 +73,7 @@ def run_policy(
     log: str | None = None,
     sample: bool = False,
     records_out: list[Any] | None = None,
+    tanh_beta: float | None = None,
 ) -> dict[str, Any]:
     """Run ``policy_name`` on seeded episodes of ``scenarios`` and summarise outcomes."""
     from drmpc.env.crowd_env import PathCrowdEnv
@@ -138,7 +139,7 @@ def run_policy(
             continue
         env = PathCrowdEnv(name, env_config, render_mode="rgb_array" if render else None)
         fps = int(env.metadata["render_fps"])
-        policy = make_policy(policy_name, env, sample=sample)
+        policy = make_policy(policy_name, env, sample=sample, tanh_beta=tanh_beta)
 
         counter = iter(range(1, n + 1))
 
@@ -207,6 +208,11 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 
     scenarios = args.scenario or ["paper"]
     compare = comma_list(args.compare, "--compare") or []
+    if args.tanh_beta is not None:
+        if len(args.policy) != 1:
+            raise CLIError("--tanh-beta goes with a single --policy")
+        if not -1.0 < args.tanh_beta < 1.0:
+            raise CLIError(f"--tanh-beta must lie in (-1, 1), got {args.tanh_beta}")
     if compare and len(args.policy) != 1:
         raise CLIError("--compare goes with a single --policy")
     if len(args.policy) == 1:
@@ -214,7 +220,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         records: list[Any] = []
         summary = run_policy(
             scenarios, args.policy[0], args.episodes, args.seed, None, env_cfg,
-            sample=args.sample, records_out=records,
+            sample=args.sample, records_out=records, tanh_beta=args.tanh_beta,
         )  # fmt: skip
         if compare:
             from drmpc.eval.runner import paired_difference
@@ -306,6 +312,15 @@ def add_parsers(sub: Any, show_all: bool) -> None:
         action="store_true",
         help="checkpoints act as in training (sampled cell, alpha and candidates) instead of "
         "deterministically",
+    )
+    ev.add_argument(
+        "--tanh-beta",
+        type=float,
+        default=None,
+        metavar="X",
+        help="evaluate a DR-MPC checkpoint (one --policy) with tanh(beta) set to X in (-1, 1): "
+        "alpha = clip(alpha_raw + X, 0, 1), so a lower X widens the dead zone in which the "
+        "residual is off (the paper starts at tanh(-0.8) = -0.66)",
     )
     ev.add_argument(
         "--compare",

@@ -41,16 +41,22 @@ def heuristic_policy_for(env: PathCrowdEnv) -> HeuristicPolicy:
     return make_heuristic(c.robot, c.crowd.radius, c.termination, width, c.heuristic)
 
 
-def make_policy(name: str, env: PathCrowdEnv, sample: bool = False) -> Policy:
+def make_policy(
+    name: str, env: PathCrowdEnv, sample: bool = False, tanh_beta: float | None = None
+) -> Policy:
     """Build the policy named ``name`` (a built-in name or a checkpoint file) for ``env``.
 
     ``sample`` makes a checkpoint act as in training (:class:`~drmpc.policy.checkpoint.
-    LearnedPolicy`); the built-in policies are deterministic and ignore it.
+    LearnedPolicy`); the built-in policies are deterministic and ignore it. ``tanh_beta``
+    replaces a DR-MPC checkpoint's learned tanh(beta) (see :func:`~drmpc.policy.checkpoint.
+    load_policy`); a built-in policy with it is an error.
 
     Raises:
         ValueError: an unknown name that is not an existing file.
         FileNotFoundError: a checkpoint path (``*.pt`` or with a folder) that does not exist.
     """
+    if tanh_beta is not None and not FsPath(name).is_file():
+        raise ValueError(f"tanh_beta applies to a DR-MPC checkpoint, not to policy {name!r}")
     if name == "mpc":
         return MPCPolicy()
     if name == "orca":
@@ -63,7 +69,7 @@ def make_policy(name: str, env: PathCrowdEnv, sample: bool = False) -> Policy:
     if path.is_file():
         from drmpc.policy.checkpoint import load_policy
 
-        return load_policy(name, env, sample=sample)
+        return load_policy(name, env, sample=sample, tanh_beta=tanh_beta)
     if path.suffix == ".pt" or len(path.parts) > 1:
         raise FileNotFoundError(f"no such file: {name} (policy: a checkpoint of 'drmpc train')")
     raise ValueError(

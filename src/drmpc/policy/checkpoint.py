@@ -310,13 +310,27 @@ def _check_ood_state(ood: Any, dim: int, source: str) -> None:
 
 
 def load_policy(
-    path: str | Path, env: PathCrowdEnv, device: str = "cpu", sample: bool = False
+    path: str | Path,
+    env: PathCrowdEnv,
+    device: str = "cpu",
+    sample: bool = False,
+    tanh_beta: float | None = None,
 ) -> LearnedPolicy:
     """Load a policy checkpoint for ``env`` (``sample``: see :class:`LearnedPolicy`).
+
+    Args:
+        path: the checkpoint.
+        env: the environment it will act in.
+        device: torch device.
+        sample: act as in training.
+        tanh_beta: replace the learned tanh(beta) of a DR-MPC actor by this value in (-1, 1)
+            (a diagnostic: how the same networks do with a wider or narrower dead zone, in
+            which alpha = clip(alpha_raw + tanh(beta), 0, 1) is 0).
 
     Raises:
         CheckpointError: corrupt file, not a policy checkpoint, or trained with an
             observation or robot configuration that differs from ``env``'s.
+        ValueError: ``tanh_beta`` outside (-1, 1) or for a checkpoint that is not DR-MPC.
     """
 
     def check(obs: ObservationConfig, robot: RobotConfig) -> None:
@@ -330,6 +344,14 @@ def load_policy(
                 )
 
     ckpt = load_policy_checkpoint(path, device, check)
+    if tanh_beta is not None:
+        if not ckpt.agent.is_drmpc:
+            raise ValueError(f"tanh_beta applies to DR-MPC checkpoints; {path} is {ckpt.kind}")
+        if not -1.0 < tanh_beta < 1.0:
+            raise ValueError(f"tanh_beta must lie in (-1, 1), got {tanh_beta}")
+        beta = ckpt.agent.actor.get_parameter("beta")
+        with torch.no_grad():
+            beta.fill_(math.atanh(tanh_beta))
     heuristic = None
     if ckpt.detector is not None:
         c = env.config

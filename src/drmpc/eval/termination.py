@@ -16,18 +16,18 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
+from drmpc.rl.diagnostics import discounted_returns
+
 REFERENCE_DISCOUNT = 0.95
 """The learner's discount the check uses by default (ref: DSAC's 0.95)."""
 
 
 def return_to_go(rewards: Sequence[float], discount: float) -> np.ndarray:
     """``G_t = sum_k discount^k r_{t+k}`` for every step of one episode (its end is terminal)."""
-    out = np.zeros(len(rewards))
-    g = 0.0
-    for t in range(len(rewards) - 1, -1, -1):
-        g = float(rewards[t]) + discount * g
-        out[t] = g
-    return out
+    r = np.asarray(rewards, dtype=np.float64)
+    end = np.zeros(r.shape[0])
+    end[-1:] = 1.0
+    return discounted_returns(r, end, np.zeros(r.shape[0]), discount)[0]
 
 
 def raise_incentive(

@@ -18,6 +18,7 @@ One :meth:`DSACLearner.update` is one gradient step of every learned quantity on
 from __future__ import annotations
 
 import copy
+import dataclasses
 from dataclasses import dataclass
 from typing import Any, TypeVar
 
@@ -89,6 +90,14 @@ class DSACConfig:
         for name in ("actor_q", "target_q"):
             if getattr(self, name) not in ("mean", "min"):
                 raise ValueError(f"{name} must be 'mean' or 'min', got {getattr(self, name)!r}")
+        check_learner_ranges(self, "agent.dsac")
+        if self.q_clip is not None and not self.q_clip > 0:
+            raise ValueError(f"agent.dsac.q_clip must be > 0 (or null), got {self.q_clip}")
+        if self.beta_decay_every < 0 or not 0 < self.beta_decay_factor <= 1:
+            raise ValueError(
+                "agent.dsac.beta_decay_every must be >= 0 and beta_decay_factor in (0, 1], got "
+                f"{self.beta_decay_every} and {self.beta_decay_factor}"
+            )
 
 
 @dataclass(frozen=True)
@@ -116,6 +125,29 @@ class SACConfig:
     temperature_lr: float = 2e-5
     temperature_weight_decay: float = 0.0
     target_entropy: float = -2.0
+
+    def __post_init__(self) -> None:
+        check_learner_ranges(self, "agent.sac")
+
+
+def check_learner_ranges(cfg: DSACConfig | SACConfig, where: str) -> None:
+    """Refuse settings no learner can use, naming the field and the allowed range.
+
+    The discount lies in (0, 1), the Polyak factor in (0, 1], the initial temperature above 0;
+    learning rates and weight decays are >= 0 (0 freezes what it drives: ``beta_lr 0`` keeps
+    beta at its initial value).
+    """
+    rules = [
+        ("discount", 0.0 < cfg.discount < 1.0, "in (0, 1)"),
+        ("tau", 0.0 < cfg.tau <= 1.0, "in (0, 1]"),
+        ("init_temperature", cfg.init_temperature > 0.0, "> 0"),
+    ]
+    for f in dataclasses.fields(cfg):
+        if f.name.endswith(("_lr", "weight_decay")):
+            rules.append((f.name, getattr(cfg, f.name) >= 0.0, ">= 0"))
+    for name, ok, allowed in rules:
+        if not ok:
+            raise ValueError(f"{where}.{name} must be {allowed}, got {getattr(cfg, name)}")
 
 
 ModuleT = TypeVar("ModuleT", bound=nn.Module)

@@ -12,13 +12,13 @@ prints them as one line.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
 from typing import Any
 
 from drmpc.cli.common import add_experiment_options
+from drmpc.core.files import dumps_json
 from drmpc.core.names import REMOTE_MODELS
 
 
@@ -99,7 +99,7 @@ def cmd_actor(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     summary = actor.run(args.steps)
     out: dict[str, Any] = {**asdict(summary), "seconds": round(time.perf_counter() - t0, 3)}
-    print(json.dumps(out))
+    print(dumps_json(out))
     return 0
 
 

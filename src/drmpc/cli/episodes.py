@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 
 from drmpc.cli.common import CONFIG_HELP, CLIError, comma_list, env_config, eprint
+from drmpc.core.files import dumps_json
 
 OUTCOME_HOLD_S = 1.5
 """Seconds a video holds each episode's last frame, so its outcome can be read."""
@@ -198,7 +199,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         env_config(args),
         args.log,
     )
-    print(json.dumps(summary) if args.json else _format_summary(summary))
+    print(dumps_json(summary) if args.json else _format_summary(summary))
     return 0
 
 
@@ -233,7 +234,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
                 )
                 summary["paired"][other] = paired_difference(records, base)
         if args.json:
-            print(json.dumps(summary))
+            print(dumps_json(summary))
         else:
             print(_format_summary(summary))
             for other, p in summary.get("paired", {}).items():
@@ -248,7 +249,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     }
     summary = aggregate(per)
     if args.json:
-        print(json.dumps(summary))
+        print(dumps_json(summary))
     else:
         for name, s in per.items():
             print(f"{name}\n{_format_summary(s)}\n")

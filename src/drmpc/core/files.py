@@ -8,6 +8,7 @@ layers, the tables and the CLI's input checks use these too.
 from __future__ import annotations
 
 import json
+import math
 import os
 import tempfile
 from pathlib import Path
@@ -76,8 +77,35 @@ def atomic_write_text(path: str | Path, text: str) -> None:
 
 
 def atomic_write_json(path: str | Path, obj: Any) -> None:
-    """Write ``obj`` as indented JSON atomically."""
+    """Write ``obj`` as indented JSON atomically.
+
+    Infinities stay (``Infinity``, which Python's json reads back): configs hold them, such
+    as an unbounded disturbance radius. Output meant for other programs goes through
+    :func:`dumps_json` instead.
+    """
     atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=True, default=_json_default) + "\n")
+
+
+def json_safe(obj: Any) -> Any:
+    """``obj`` with every NaN or infinite float (numpy ones included) replaced by ``None``."""
+    if isinstance(obj, (float, np.floating)):
+        return float(obj) if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return json_safe(obj.tolist())
+    return obj
+
+
+def dumps_json(obj: Any, **kwargs: Any) -> str:
+    """JSON text that any parser reads: no NaN or Infinity tokens (they become ``null``).
+
+    For results printed for other programs (``--json``); not for configs, whose infinities
+    must read back as infinities.
+    """
+    return json.dumps(json_safe(obj), allow_nan=False, default=_json_default, **kwargs)
 
 
 def _json_default(obj: Any) -> Any:

@@ -199,7 +199,7 @@ def test_learner_gone_times_out(tmp_path):
 
 
 def test_learner_and_actor_in_separate_processes(tmp_path):
-    from drmpc.rl.remote import SimActor
+    from drmpc.rl.sim_actor import SimActor
 
     ep = f"ipc://{tmp_path}/link"
     out = tmp_path / "run"

@@ -87,7 +87,7 @@ def cmd_actor(args: argparse.Namespace) -> int:
     """``drmpc actor``: act in the simulator and stream transitions to a learner."""
     from dataclasses import asdict
 
-    from drmpc.rl.remote import SimActor
+    from drmpc.rl.sim_actor import SimActor
     from drmpc.runtime.streaming import StreamConfig
 
     actor = SimActor(

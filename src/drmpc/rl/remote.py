@@ -14,7 +14,8 @@ snapshots ``policy_step<N>.pt``, ``checkpoint.pt`` and ``final.pt`` into its run
 (``final.pt`` loads like any ``drmpc train`` output). Transitions are learned from one at a
 time in arrival order, so the update schedule is the trainer's, whatever the network does.
 
-:class:`SimActor` is the robot, played by the simulator: it acts through the trainer's own
+:class:`~drmpc.rl.sim_actor.SimActor` is the robot, played by the simulator: it acts
+through the trainer's own
 :func:`~drmpc.rl.trainer.choose_action` (exploring; OOD + CVMM for ``dr-mpc-ood``), streams
 every stored transition (the soft-reset recovery steps never leave the environment) and
 swaps in new weights between steps. The wire format and the robot-side client are in
@@ -45,12 +46,10 @@ import zmq
 from drmpc.core.config_io import from_dict, to_dict
 from drmpc.core.files import atomic_write_json
 from drmpc.core.names import REMOTE_MODELS
-from drmpc.env.crowd_env import PathCrowdEnv
 from drmpc.obs.builder import observation_shapes
-from drmpc.policy.checkpoint import apply_policy_weights
 from drmpc.policy.store import save_checkpoint
 from drmpc.policy.threads import configure_torch_threads
-from drmpc.rl.agents import Agent, make_agent
+from drmpc.rl.agents import make_agent
 from drmpc.rl.buffer import ReplayBuffer
 from drmpc.rl.inbox import LearnerInbox, WeightsGate, check_streamed
 from drmpc.rl.metrics_log import MetricsLog
@@ -58,21 +57,19 @@ from drmpc.rl.provenance import machine_changes, machine_info
 from drmpc.rl.trainer import (
     ExperimentConfig,
     Rolling,
-    choose_action,
-    env_shield,
     learn,
     policy_payload,
     refit_ood,
     validate,
 )
-from drmpc.rl.transitions import stored_action, stored_end
 from drmpc.rl.validate import InvalidTransitionError, load_resumable, transition_limits
-from drmpc.runtime.streaming import RobotLink, StreamConfig, endpoints
+from drmpc.runtime.streaming import endpoints
 from drmpc.runtime.wire import MAX_HEADER_BYTES, PolicyWeights, Transition, encode_weights
 from drmpc.safety.ood import KNNOODDetector
 from drmpc.sim.rewards import REWARD_TERMS
 
 """Models the actor-learner mode trains (the paper trained DR-MPC on its robot)."""
+
 
 PAPER_PAUSE_EVERY = 500
 """The paper's pause schedule: data collection pauses after every 500 transitions."""
@@ -479,140 +476,3 @@ def _resume_state(out: Path) -> tuple[ExperimentConfig, LearnerConfig, dict[str,
     cfg = from_dict(ExperimentConfig, json.loads((out / "config.json").read_text()), saved=True)
     lc = from_dict(LearnerConfig, json.loads((out / "learner.json").read_text()))
     return cfg, lc, load_resumable(out / "checkpoint.pt", kind="learner-state")
-
-
-# ------------------------------------------------------------------------ the simulated robot
-
-
-@dataclass(frozen=True)
-class ActorSummary:
-    """What a :class:`SimActor` run did.
-
-    Attributes:
-        transitions: transitions sent.
-        swaps: weight updates swapped in.
-        weights_version: version of the weights acting at the end.
-        pause_s: seconds spent waiting for the learner at pauses.
-        bytes_sent: bytes of transition messages sent.
-        rejected_weights: weight messages dropped as malformed.
-    """
-
-    transitions: int
-    swaps: int
-    weights_version: int
-    pause_s: float
-    bytes_sent: int
-    rejected_weights: int
-
-
-class SimActor:
-    """The robot side in the simulator: acts, streams transitions, swaps in weights.
-
-    The agent, the environment config and the pause schedule come from the learner's first
-    publication, so the robot runs exactly the learner's network.
-
-    Args:
-        learner: the learner's endpoint (``tcp://HOST:5555``).
-        scenario: scenario to run; ``None``: the learner's ``train.scenario``.
-        seed: seeds the simulator and the action sampling.
-        stream: transport settings.
-        device: torch device of the acting network.
-    """
-
-    def __init__(
-        self,
-        learner: str,
-        scenario: str | None = None,
-        seed: int = 0,
-        stream: StreamConfig | None = None,
-        device: str = "cpu",
-    ):
-        self.learner = learner
-        self.scenario = scenario
-        self.seed = seed
-        self.stream = stream or StreamConfig()
-        self.device = torch.device(device)
-        configure_torch_threads(0)  # acting at batch 1 gains nothing from a second thread
-        self.agent: Agent | None = None
-        """The acting agent (built by :meth:`run` from the learner's first weights)."""
-        self.initial_actor: dict[str, torch.Tensor] | None = None
-        """The actor's weights as first received (to compare against)."""
-
-    def run(self, steps: int) -> ActorSummary:
-        """Act for ``steps`` stored transitions, then say goodbye to the learner.
-
-        Raises:
-            RuntimeError: the learner is unreachable or stops answering.
-            ValueError: the learner's config or weights are unusable.
-        """
-        if steps < 1:
-            raise ValueError(f"steps must be at least 1, got {steps}")
-        link = RobotLink(self.learner, self.stream)
-        swaps, version, ok = 0, -1, False
-        try:
-            w = link.connect()
-            cfg = from_dict(ExperimentConfig, w.config)
-            env = PathCrowdEnv(self.scenario or cfg.train.scenario, cfg.env)
-            torch.manual_seed(self.seed)
-            agent = make_agent(w.model, cfg.agent, cfg.env, env, self.device)
-            detector = (
-                KNNOODDetector(cfg.ood, cfg.agent.network.fused_dim)
-                if w.model == "dr-mpc-ood"
-                else None
-            )
-            shield = env_shield(detector, env)
-            self.agent = agent
-            version = self._swap(agent, detector, w)
-            self.initial_actor = agent.policy_state_dict()
-            obs, _ = env.reset(seed=self.seed)
-            for step in range(steps):
-                new = link.poll()
-                if new is not None and new.version > version:
-                    version, swaps = self._swap(agent, detector, new), swaps + 1
-                action, decision, out = choose_action(agent, obs, step, cfg.train.steps, shield)
-                in_dist, overridden = out.in_distribution, out.overridden
-                next_obs, reward, terminated, truncated, info = env.step(action)
-                executed = info["executed_action"]
-                extra = {f"reward/{k}": float(info[f"reward/{k}"]) for k in REWARD_TERMS}
-                if in_dist is not None:
-                    extra["ood/in_distribution"] = float(in_dist)
-                    extra["ood/overridden"] = float(overridden)
-                ended = terminated or truncated
-                reset_obs = env.reset(options={"soft": True})[0] if ended else None
-                s2, term = stored_end(
-                    cfg.train.episode_ends, terminated, truncated, next_obs, reset_obs
-                )
-                tr = Transition(
-                    obs=obs,
-                    action=stored_action(agent, action, decision, executed),
-                    reward=float(reward),
-                    next_obs=s2,
-                    terminated=term,
-                    executed_action=np.asarray(executed, dtype=np.float64),
-                    cell=int(decision.cell),
-                    outcome=info["outcome"],
-                    info=extra,
-                )
-                new = link.send(tr)
-                if new is not None and new.version > version:
-                    version, swaps = self._swap(agent, detector, new), swaps + 1
-                obs = reset_obs if reset_obs is not None else next_obs
-            ok = True
-        finally:
-            # After a failure the learner may be gone: do not wait to say goodbye.
-            link.close(bye=ok)
-        return ActorSummary(
-            transitions=link.sender.sent,
-            swaps=swaps,
-            weights_version=version,
-            pause_s=link.pause_s,
-            bytes_sent=link.sender.bytes_sent,
-            rejected_weights=link.weights.rejected,
-        )
-
-    @staticmethod
-    def _swap(agent: Agent, detector: KNNOODDetector | None, w: PolicyWeights) -> int:
-        if w.model != agent.kind:
-            raise ValueError(f"the learner now trains {w.model}, this actor runs {agent.kind}")
-        apply_policy_weights(agent, detector, w.actor, w.ood, f"weights version {w.version}")
-        return w.version

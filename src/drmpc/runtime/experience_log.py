@@ -13,8 +13,11 @@ transitions for training offline. Messages are JSON on three topics:
   ``drmpc train --from-log`` learns from. Whoever runs the loop supplies the reward: the
   simulator's (``drmpc simulate --log``), or the robot's own reward computation.
 
-Log time is the tick time in nanoseconds. The file is written incrementally, so a crash
-loses at most the messages still buffered in the open chunk.
+Log time is the tick time in nanoseconds. The file is written incrementally and flushed
+whenever a chunk is complete, so a crash loses at most the messages of the open chunk: a log
+whose writer died before :meth:`ExperienceLogWriter.close` (no summary, no footer) is read
+record by record up to its last complete chunk (:func:`log_status` says whether a log was
+closed).
 """
 
 from __future__ import annotations
@@ -27,6 +30,8 @@ from typing import Any, BinaryIO
 
 import numpy as np
 from mcap.reader import make_reader
+from mcap.records import Channel, Message, Metadata
+from mcap.stream_reader import StreamReader
 from mcap.writer import Writer
 
 TOPICS = ("/drmpc/inputs", "/drmpc/decision", "/drmpc/state", "/drmpc/transition")
@@ -55,13 +60,22 @@ class ExperienceLogWriter:
     Args:
         path: the ``.mcap`` file to create.
         metadata: free-form run information stored in the file (policy, path, config).
+        chunk_size: bytes of messages per chunk, the most a crash of the writer can lose
+            (the mcap library's default, 1 MiB).
     """
 
-    def __init__(self, path: str | Path, metadata: Mapping[str, str] | None = None):
+    def __init__(
+        self,
+        path: str | Path,
+        metadata: Mapping[str, str] | None = None,
+        chunk_size: int = 1024 * 1024,
+    ):
+        if chunk_size < 1:
+            raise ValueError(f"chunk_size must be at least 1 byte, got {chunk_size}")
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file: BinaryIO = self.path.open("wb")
-        self._writer = Writer(self._file)
+        self._writer = Writer(self._file, chunk_size=chunk_size)
         self._writer.start(profile="", library="drmpc")
         schema = self._writer.register_schema(
             name="drmpc-json", encoding="jsonschema", data=_SCHEMA
@@ -74,6 +88,8 @@ class ExperienceLogWriter:
         }
         if metadata:
             self._writer.add_metadata("drmpc", {str(k): str(v) for k, v in metadata.items()})
+        self._file.flush()
+        self._flushed_at = self._file.tell()
         self._seq = 0
 
     def _write(self, topic: str, t: float, payload: Mapping[str, Any]) -> None:
@@ -86,6 +102,11 @@ class ExperienceLogWriter:
             data=json.dumps(_plain(payload)).encode(),
         )
         self._seq += 1
+        # The writer emits a chunk once it is full; flushing it then means a crash loses
+        # only the open chunk, not what Python's file buffer held besides.
+        if self._file.tell() != self._flushed_at:
+            self._file.flush()
+            self._flushed_at = self._file.tell()
 
     def log_tick(
         self,
@@ -171,22 +192,106 @@ class ExperienceLogWriter:
         self.close()
 
 
-def read_experience_log(path: str | Path) -> Iterator[tuple[str, float, dict[str, Any]]]:
-    """Yield ``(topic, t, message)`` in log-time order.
+@dataclasses.dataclass(frozen=True)
+class LogStatus:
+    """What reading a log found.
+
+    Attributes:
+        complete: the writer closed the file (it has its summary and footer).
+        messages: messages readable (for an unclosed log, those in complete chunks).
+    """
+
+    complete: bool
+    messages: int
+
+
+def _open_checked(path: str | Path) -> Path:
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"experience log {p} does not exist")
+    return p
+
+
+def _closed(f: BinaryIO) -> bool:
+    """The file ends with an MCAP footer and magic (its writer finished it)."""
+    try:
+        make_reader(f).get_summary()
+        return True
+    except Exception:  # the mcap reader raises its own error types on a missing footer
+        return False
+    finally:
+        f.seek(0)
+
+
+def _stream_records(f: BinaryIO, p: Path) -> Iterator[Any]:
+    """The records of an unclosed log, in file order, up to its last complete one."""
+    records = StreamReader(f, validate_crcs=True).records
+    try:
+        first = next(records)
+    except Exception as exc:  # bad magic, or nothing after it
+        raise ValueError(
+            f"experience log {p} is not a readable MCAP file ({type(exc).__name__})"
+        ) from exc
+    yield first
+    while True:
+        try:
+            record = next(records)
+        except StopIteration:
+            return
+        except Exception:  # a record cut short by the crash (or a CRC that fails on it)
+            return
+        yield record
+
+
+def _unclosed_messages(f: BinaryIO, p: Path) -> list[tuple[str, int, bytes]]:
+    channels: dict[int, str] = {}
+    out: list[tuple[str, int, bytes]] = []
+    for record in _stream_records(f, p):
+        if isinstance(record, Channel):
+            channels[record.id] = record.topic
+        elif isinstance(record, Message) and record.channel_id in channels:
+            out.append((channels[record.channel_id], record.log_time, record.data))
+    out.sort(key=lambda m: m[1])  # stable: ties keep their file order, as the seeking reader
+    return out
+
+
+def log_status(path: str | Path) -> LogStatus:
+    """Whether a log was closed by its writer, and how many messages can be read from it.
 
     Raises:
         FileNotFoundError: no such file.
         ValueError: not a readable MCAP file.
     """
-    p = Path(path)
-    if not p.is_file():
-        raise FileNotFoundError(f"experience log {p} does not exist")
+    with _open_checked(path).open("rb") as f:
+        complete = _closed(f)
+    return LogStatus(complete=complete, messages=sum(1 for _ in read_experience_log(path)))
+
+
+def read_experience_log(path: str | Path) -> Iterator[tuple[str, float, dict[str, Any]]]:
+    """Yield ``(topic, t, message)`` in log-time order.
+
+    A log whose writer did not close it is read up to its last complete chunk.
+
+    Raises:
+        FileNotFoundError: no such file.
+        ValueError: not a readable MCAP file, or a message that is not JSON.
+    """
+    p = _open_checked(path)
     with p.open("rb") as f:
         try:
-            reader = make_reader(f)
-            for _schema, channel, message in reader.iter_messages(log_time_order=True):
-                yield channel.topic, message.log_time / 1e9, json.loads(message.data)
+            if _closed(f):
+                reader = make_reader(f)
+                raw: Iterator[tuple[str, int, bytes]] = (
+                    (channel.topic, message.log_time, message.data)
+                    for _schema, channel, message in reader.iter_messages(log_time_order=True)
+                )
+            else:
+                raw = iter(_unclosed_messages(f, p))
+            for topic, log_time, data in raw:
+                yield topic, log_time / 1e9, json.loads(data)
         except (json.JSONDecodeError, ValueError) as exc:
+            if str(exc).startswith(f"experience log {p}"):
+                raise
             raise ValueError(f"experience log {p} is not a readable MCAP file ({exc})") from exc
         except Exception as exc:  # the mcap reader raises its own error types
             raise ValueError(
@@ -312,14 +417,20 @@ def _field_number(value: Any, where: str) -> float:
 
 def read_metadata(path: str | Path) -> dict[str, str]:
     """The ``drmpc`` metadata record of a log (empty when it has none)."""
-    p = Path(path)
-    if not p.is_file():
-        raise FileNotFoundError(f"experience log {p} does not exist")
+    p = _open_checked(path)
     with p.open("rb") as f:
         try:
-            for record in make_reader(f).iter_metadata():
-                if record.name == "drmpc":
+            if _closed(f):
+                records: Iterator[Any] = iter(make_reader(f).iter_metadata())
+            else:
+                records = _stream_records(f, p)
+            for record in records:
+                if isinstance(record, Metadata) and record.name == "drmpc":
                     return dict(record.metadata)
+        except ValueError as exc:
+            if str(exc).startswith(f"experience log {p}"):
+                raise
+            raise ValueError(f"experience log {p} is not a readable MCAP file ({exc})") from exc
         except Exception as exc:  # the mcap reader raises its own error types
             raise ValueError(
                 f"experience log {p} is not a readable MCAP file ({type(exc).__name__})"

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import re
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -221,3 +222,32 @@ def test_a_training_checkpoint_with_nan_weights_is_not_resumed(tmp_path, capsys)
     assert main(["train", "--resume", str(run)]) == 2
     err = capsys.readouterr().err.strip()
     assert "\n" not in err and "holds NaN or infinity; the run cannot resume" in err
+
+
+def test_checkpoints_carry_a_digest_that_catches_damage_and_edits(tmp_path, capsys):
+    path = _policy_file(tmp_path, "dr-mpc")
+    data = load_checkpoint(path)
+    name = max(data["actor"], key=lambda k: data["actor"][k].numel())
+    raw = bytearray(Path(path).read_bytes())
+    at = raw.find(data["actor"][name].numpy().tobytes())
+    assert at > 0
+    damaged = tmp_path / "damaged.pt"
+    for i in range(20):  # flipped bits inside the tensor data: still a loadable torch file
+        raw[at + 4 * i] ^= 0x10
+    damaged.write_bytes(bytes(raw))
+    assert torch.load(damaged, weights_only=True)["kind"] == "policy"
+    with pytest.raises(CheckpointError, match="fails its content check"):
+        load_checkpoint(damaged)
+    assert main(["simulate", "--scenario", SCENARIO, "--policy", str(damaged)]) == 2
+    assert "fails its content check" in capsys.readouterr().err
+    # Edited without going through save_checkpoint: the digest no longer matches.
+    stored = torch.load(path, weights_only=True)
+    edited = tmp_path / "edited.pt"
+    torch.save({**stored, "model": "dr-mpc-ood"}, edited)
+    with pytest.raises(CheckpointError, match="fails its content check"):
+        load_checkpoint(edited)
+    # A checkpoint written before digests existed loads as it did.
+    legacy = tmp_path / "legacy.pt"
+    torch.save({k: v for k, v in stored.items() if k != "sha256"}, legacy)
+    again = load_checkpoint(legacy)
+    assert "sha256" not in again and torch.equal(again["actor"][name], data["actor"][name])

@@ -2,11 +2,16 @@
 
 Checkpoints are shared between people, so loading never executes code from the file:
 ``torch.load(..., weights_only=True)`` accepts only tensors and plain containers.  Writes go
-through :mod:`drmpc.core.files`' atomic rename.
+through :mod:`drmpc.core.files`' atomic rename.  Every checkpoint carries the SHA-256 of its
+content (names, types, shapes and bytes of every entry), checked at load, so that a damaged
+or edited file (flipped bytes in the tensor data, a relabelled kind) is refused instead of
+silently changing behaviour.  It protects integrity, not authorship: whoever can write the
+file can write a matching digest.
 """
 
 from __future__ import annotations
 
+import hashlib
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -18,6 +23,36 @@ from drmpc.core.files import CheckpointError, atomic_write
 
 CHECKPOINT_FORMAT = 1
 """Version of the checkpoint layout; bumped when it changes incompatibly."""
+DIGEST_KEY = "sha256"
+"""Top-level entry holding the content digest (absent from checkpoints written before it)."""
+
+
+def _feed(h: Any, obj: Any) -> None:
+    """Feed ``obj`` to the hash ``h`` in a canonical, type-tagged order."""
+    if isinstance(obj, torch.Tensor):
+        t = obj.detach().cpu().contiguous().reshape(-1)
+        h.update(f"T{t.dtype}{tuple(obj.shape)}".encode())
+        if t.numel():
+            h.update(t.view(torch.uint8).numpy().tobytes())
+    elif isinstance(obj, Mapping):
+        items = sorted(obj.items(), key=lambda kv: (type(kv[0]).__name__, repr(kv[0])))
+        h.update(f"D{len(items)}".encode())
+        for k, v in items:
+            h.update(f"K{type(k).__name__}:{k!r}".encode())
+            _feed(h, v)
+    elif isinstance(obj, (list, tuple)):
+        h.update(f"L{type(obj).__name__}{len(obj)}".encode())
+        for v in obj:
+            _feed(h, v)
+    else:
+        h.update(f"S{type(obj).__name__}:{obj!r}".encode())
+
+
+def content_digest(data: Mapping[str, Any]) -> str:
+    """SHA-256 of a stored checkpoint's entries, its own digest entry excluded."""
+    h = hashlib.sha256()
+    _feed(h, {k: v for k, v in data.items() if k != DIGEST_KEY})
+    return h.hexdigest()
 
 
 def to_storable(obj: Any) -> Any:
@@ -55,6 +90,8 @@ def from_storable(obj: Any) -> Any:
 def save_checkpoint(path: str | Path, payload: Mapping[str, Any]) -> None:
     """Atomically save ``payload`` (tensors, numpy arrays and plain containers)."""
     data = {"format": CHECKPOINT_FORMAT, **to_storable(dict(payload))}
+    data.pop(DIGEST_KEY, None)
+    data[DIGEST_KEY] = content_digest(data)
     atomic_write(Path(path), lambda f: torch.save(data, f))
 
 
@@ -66,7 +103,9 @@ def load_checkpoint(path: str | Path, kind: str | None = None) -> dict[str, Any]
         kind: expected value of the payload's ``"kind"`` field, or ``None`` for any.
 
     Raises:
-        CheckpointError: missing, corrupt or not a drmpc checkpoint, or of another kind.
+        CheckpointError: missing, corrupt or not a drmpc checkpoint, content that does not
+            match its digest, or of another kind.  A checkpoint written before digests were
+            stored (no digest entry) loads unchecked.
     """
     p = Path(path)
     if not p.is_file():
@@ -83,7 +122,21 @@ def load_checkpoint(path: str | Path, kind: str | None = None) -> dict[str, Any]
         raise CheckpointError(
             f"checkpoint {p} is not a drmpc checkpoint (format {CHECKPOINT_FORMAT})"
         )
+    stored = data.get(DIGEST_KEY)
+    if stored is not None:
+        try:
+            actual = content_digest(data)
+        except Exception as exc:  # an entry of a type the digest cannot read: not ours
+            raise CheckpointError(
+                f"checkpoint {p} is corrupt (its content cannot be checked: {type(exc).__name__})"
+            ) from exc
+        if stored != actual:
+            raise CheckpointError(
+                f"checkpoint {p} fails its content check (sha256 {str(stored)[:12]}... stored, "
+                f"{actual[:12]}... found): the file was damaged or edited after it was written"
+            )
     data = from_storable(data)
+    data.pop(DIGEST_KEY, None)
     if kind is not None and data.get("kind") != kind:
         raise CheckpointError(f"checkpoint {p} holds a {data.get('kind')!r}, expected a {kind!r}")
     return data

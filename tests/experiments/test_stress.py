@@ -98,7 +98,7 @@ def test_seeds_of_one_row_give_a_t_interval():
     [
         (["--policies", "nope"], "neither a built-in"),
         (["--scenarios", "stress-nowhere"], "unknown scenario 'stress-nowhere'"),
-        (["--episodes", "0"], "--episodes must be at least 1"),
+        (["--episodes", "0"], "--episodes must be in [1, 1,000,000], got 0"),
     ],
 )
 def test_bad_input_is_one_line(args, needle, tmp_path, capsys):

@@ -129,9 +129,9 @@ def test_config_saved_and_mismatch_rejected(tmp_path):
 def test_bad_config_rejected(tmp_path):
     with pytest.raises(ValueError, match="model"):
         Trainer(small(model="nope"), tmp_path / "x", progress=False)
-    bad = dataclasses.replace(small(), train=dataclasses.replace(small().train, batch_size=0))
-    with pytest.raises(ValueError, match="batch_size"):
-        Trainer(bad, tmp_path / "y", progress=False)
+    # A value out of range is refused where the config is built, before any trainer exists.
+    with pytest.raises(ValueError, match=r"TrainConfig\.batch_size must be an integer in \[1, "):
+        dataclasses.replace(small().train, batch_size=0)
 
 
 @pytest.mark.slow

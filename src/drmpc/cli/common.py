@@ -8,6 +8,10 @@ from typing import Any
 
 EXIT_USAGE = 2
 EXIT_INTERRUPTED = 130
+MAX_EPISODES = 1_000_000
+"""Most episodes one ``--episodes`` may ask for (a run that large takes days)."""
+MAX_SEED = 2**32 - 1
+"""Largest base seed (episode seeds count up from it, and every RNG takes them)."""
 
 CONFIG_HELP = (
     "Every config field is also an option (--env.reward.goal -5, --agent.dsac.actor_lr 3e-4, "

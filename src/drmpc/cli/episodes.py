@@ -10,7 +10,15 @@ from typing import Any
 
 import numpy as np
 
-from drmpc.cli.common import CONFIG_HELP, CLIError, comma_list, env_config, eprint
+from drmpc.cli.common import (
+    CONFIG_HELP,
+    MAX_EPISODES,
+    MAX_SEED,
+    CLIError,
+    comma_list,
+    env_config,
+    eprint,
+)
 from drmpc.core.files import dumps_json
 
 OUTCOME_HOLD_S = 1.5
@@ -81,8 +89,10 @@ def run_policy(
     from drmpc.eval.policies import make_policy
     from drmpc.eval.runner import EpisodeRecord, run_episodes, summarise_by_scenario
 
-    if episodes < 1:
-        raise CLIError(f"--episodes must be at least 1, got {episodes}")
+    if not 1 <= episodes <= MAX_EPISODES:
+        raise CLIError(f"--episodes must be in [1, {MAX_EPISODES:,}], got {episodes}")
+    if not 0 <= seed <= MAX_SEED - episodes:
+        raise CLIError(f"--seed must be in [0, {MAX_SEED - episodes:,}], got {seed}")
     if render is not None and not render.lower().endswith((".gif", ".mp4")):
         raise CLIError(f"--render must name a .gif or .mp4 file, got {render!r}")
     if log is not None and not log.lower().endswith(".mcap"):

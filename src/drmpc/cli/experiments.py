@@ -8,7 +8,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from drmpc.cli.common import CLIError, add_experiment_options, comma_list, eprint
+from drmpc.cli.common import MAX_EPISODES, CLIError, add_experiment_options, comma_list, eprint
 from drmpc.core.config_io import overrides_from_args
 from drmpc.core.names import MODELS
 
@@ -44,8 +44,8 @@ def cmd_stress(args: argparse.Namespace) -> int:
     )
     from drmpc.experiments.stress_table import write_stress_tables
 
-    if args.episodes < 1:
-        raise CLIError(f"--episodes must be at least 1, got {args.episodes}")
+    if not 1 <= args.episodes <= MAX_EPISODES:
+        raise CLIError(f"--episodes must be in [1, {MAX_EPISODES:,}], got {args.episodes}")
     if args.workers < 0:
         raise CLIError(f"--workers must be at least 0, got {args.workers}")
     policies = parse_policies(comma_list(args.policies, "--policies") or default_policies())

@@ -3,10 +3,14 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
+
+from drmpc.core.bounds import Bound, check_bounds, non_negative, positive, require
 
 FloatArray = NDArray[np.float64]
 
@@ -88,9 +92,24 @@ class MPCConfig:
     osqp_adaptive_rho: bool = False
     osqp_polishing: bool = False
 
+    BOUNDS: ClassVar[Mapping[str, Bound]] = {
+        "horizon": positive(200, integer=True),
+        "max_iterations": positive(1000, integer=True),
+        "tolerance": positive(1.0),
+        "osqp_eps_abs": non_negative(1.0),
+        "osqp_eps_rel": non_negative(1.0),
+        "osqp_max_iter": positive(10_000_000, integer=True),
+        "osqp_rho": positive(1e6),
+    }
+
     def __post_init__(self) -> None:
-        if self.horizon < 1:
-            raise ValueError(f"horizon must be >= 1, got {self.horizon}")
+        check_bounds(self)
+        require(
+            self,
+            self.osqp_eps_abs > 0 or self.osqp_eps_rel > 0,
+            "osqp_eps_abs",
+            "and osqp_eps_rel must not both be 0 (OSQP could never stop)",
+        )
         if not self.dt > 0:
             raise ValueError(f"dt must be positive, got {self.dt}")
         if not 0 < self.ref_speed_ratio <= 1:

@@ -7,9 +7,15 @@ reference implementation (``ref``); docs/defaults.md lists every such default.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
+from typing import ClassVar
 
+from drmpc.core.bounds import Bound, check_bounds, finite, non_negative, positive, require
 from drmpc.core.names import BUILTIN_LOGS
+
+MAX_PEOPLE = 1000
+"""Most people a crowd or an observation may hold (the paper's crowd has 6)."""
 
 
 @dataclass(frozen=True)
@@ -37,6 +43,21 @@ class RobotConfig:
     max_angular_accel: float | None = None
     action_delay_steps: int = 0
 
+    BOUNDS: ClassVar[Mapping[str, Bound]] = {
+        "radius": positive(10.0),
+        "v_min": finite(10.0),
+        "v_max": positive(10.0),
+        "w_max": positive(10.0),
+        "dt": positive(10.0),
+        "max_linear_accel": positive(1e3, optional=True),
+        "max_angular_accel": positive(1e3, optional=True),
+        "action_delay_steps": non_negative(100, integer=True),
+    }
+
+    def __post_init__(self) -> None:
+        check_bounds(self)
+        require(self, self.v_min < self.v_max, "v_min", f"must be below v_max = {self.v_max}")
+
 
 @dataclass(frozen=True)
 class OrcaConfig:
@@ -56,6 +77,17 @@ class OrcaConfig:
     time_horizon: float = 5.0
     time_horizon_obst: float = 5.0
     safety_space: float = 0.175
+
+    BOUNDS: ClassVar[Mapping[str, Bound]] = {
+        "neighbor_dist": positive(1e3),
+        "max_neighbors": positive(1000, integer=True),
+        "time_horizon": positive(1e3),
+        "time_horizon_obst": positive(1e3),
+        "safety_space": non_negative(10.0),
+    }
+
+    def __post_init__(self) -> None:
+        check_bounds(self)
 
 
 @dataclass(frozen=True)
@@ -79,6 +111,17 @@ class SocialForceConfig:
     repulsion_range: float = 0.3
     lambda_anisotropy: float = 0.35
     substeps: int = 4
+
+    BOUNDS: ClassVar[Mapping[str, Bound]] = {
+        "relaxation_time": positive(100.0),
+        "repulsion_strength": non_negative(1e4),
+        "repulsion_range": positive(100.0),
+        "lambda_anisotropy": Bound(0.0, 1.0),
+        "substeps": positive(1000, integer=True),
+    }
+
+    def __post_init__(self) -> None:
+        check_bounds(self)
 
 
 @dataclass(frozen=True)
@@ -191,6 +234,23 @@ class CrowdConfig:
     social_force: SocialForceConfig = field(default_factory=SocialForceConfig)
     mixture: CrowdMixtureConfig = field(default_factory=CrowdMixtureConfig)
 
+    BOUNDS: ClassVar[Mapping[str, Bound]] = {
+        "count": non_negative(MAX_PEOPLE, integer=True),
+        "radius": positive(10.0),
+        "max_speed": positive(20.0),
+        "pref_speed": positive(20.0),
+        "spawn_radius": positive(1e3),
+        "spawn_noise": non_negative(100.0),
+        "goal_tolerance": positive(100.0),
+        "min_spacing_robot": non_negative(100.0),
+        "min_spacing_humans": non_negative(100.0),
+        "warm_start_steps": non_negative(10_000, integer=True),
+        "overlap_tolerance": non_negative(10.0),
+    }
+
+    def __post_init__(self) -> None:
+        check_bounds(self)
+
 
 @dataclass(frozen=True)
 class ObservationConfig:
@@ -220,6 +280,20 @@ class ObservationConfig:
     mpc_actions: int = 4
     observation_delay_steps: int = 0
 
+    BOUNDS: ClassVar[Mapping[str, Bound]] = {
+        "history": Bound(2, 1000, integer=True),
+        "nodes_behind": non_negative(1000, integer=True),
+        "nodes_ahead": positive(1000, integer=True),
+        "max_humans": positive(MAX_PEOPLE, integer=True),
+        "sensor_range": positive(allow_inf=True),
+        "fov": Bound(0.0, 2.0 * math.pi + 1e-9, lo_open=True),
+        "mpc_actions": positive(1000, integer=True),
+        "observation_delay_steps": non_negative(100, integer=True),
+    }
+
+    def __post_init__(self) -> None:
+        check_bounds(self)
+
 
 @dataclass(frozen=True)
 class PerceptionConfig:
@@ -243,6 +317,18 @@ class PerceptionConfig:
     false_detection_lifetime: int = 3
     false_detection_range: float = 4.0
     max_false_detections: int = 4
+
+    BOUNDS: ClassVar[Mapping[str, Bound]] = {
+        "position_noise_std": non_negative(10.0),
+        "miss_probability": Bound(0.0, 1.0),
+        "false_detection_rate": non_negative(100.0),
+        "false_detection_lifetime": positive(10_000, integer=True),
+        "false_detection_range": positive(1e3),
+        "max_false_detections": non_negative(MAX_PEOPLE, integer=True),
+    }
+
+    def __post_init__(self) -> None:
+        check_bounds(self)
 
     @property
     def enabled(self) -> bool:
@@ -290,6 +376,27 @@ class RewardConfig:
     disturbance_radius: float = float("inf")
     disturbance_proximity_weight: bool = False
 
+    BOUNDS: ClassVar[Mapping[str, Bound]] = {
+        **{
+            name: finite(1e6)
+            for name in (
+                "path_advancement",
+                "deviation_xy",
+                "deviation_theta",
+                "goal",
+                "corridor_collision",
+                "actuation",
+                "human_collision",
+                "disturbance_speed",
+                "disturbance_heading",
+            )
+        },
+        "disturbance_radius": positive(allow_inf=True),
+    }
+
+    def __post_init__(self) -> None:
+        check_bounds(self)
+
     @classmethod
     def reference(cls) -> RewardConfig:
         """The reference implementation's values (documented alternative to the paper's)."""
@@ -325,3 +432,15 @@ class TerminationConfig:
     human_raise_distance: float = 0.22
     actuation_threshold: float = 0.025
     max_episode_steps: int = 0
+
+    BOUNDS: ClassVar[Mapping[str, Bound]] = {
+        "goal_radius": positive(100.0),
+        "goal_heading": Bound(0.0, math.pi, lo_open=True),
+        "corridor_raise_margin": non_negative(100.0),
+        "human_raise_distance": non_negative(100.0),
+        "actuation_threshold": non_negative(100.0),
+        "max_episode_steps": non_negative(10_000_000, integer=True),
+    }
+
+    def __post_init__(self) -> None:
+        check_bounds(self)

@@ -19,6 +19,8 @@ from collections.abc import Collection
 from functools import cache
 from typing import Any, TypeVar, Union, get_args, get_origin, get_type_hints
 
+from drmpc.core.bounds import ConfigValueError
+
 T = TypeVar("T")
 
 
@@ -118,7 +120,10 @@ def from_dict(cls: type[T], data: dict[str, Any], where: str = "", saved: bool =
             if dataclasses.is_dataclass(base) and isinstance(base, type):
                 # A whole section added later: its own LEGACY entries apply too.
                 kwargs[k] = from_dict(base, {}, f"{where}.{k}" if where else k, saved=True)
-    return cls(**kwargs)
+    try:
+        return cls(**kwargs)
+    except ConfigValueError as exc:
+        raise (exc.within(where) if where else exc) from None
 
 
 @cache
@@ -248,7 +253,14 @@ def apply_overrides(cfg: T, overrides: dict[str, Any]) -> T:
 def _replace_path(obj: Any, parts: list[str], value: Any, dotted: str) -> Any:
     if not dataclasses.is_dataclass(obj) or not hasattr(obj, parts[0]):
         raise ValueError(f"unknown config field {dotted}")
-    if len(parts) == 1:
-        return dataclasses.replace(obj, **{parts[0]: value})  # type: ignore[type-var]
-    child = _replace_path(getattr(obj, parts[0]), parts[1:], value, dotted)
-    return dataclasses.replace(obj, **{parts[0]: child})  # type: ignore[type-var]
+    new = (
+        value
+        if len(parts) == 1
+        else _replace_path(getattr(obj, parts[0]), parts[1:], value, dotted)
+    )
+    try:
+        return dataclasses.replace(obj, **{parts[0]: new})  # type: ignore[type-var]
+    except ConfigValueError as exc:
+        # Name the field by its place in the whole config: env.robot.dt, not RobotConfig.dt.
+        owner = ".".join(dotted.split(".")[: -len(parts)])
+        raise (exc.within(owner) if owner else exc) from None

@@ -17,6 +17,9 @@ import os
 AUTO_TORCH_THREADS = 1
 """Intra-op threads a training process uses when its ``threads`` setting is ``0`` (auto)."""
 
+MAX_THREADS = 256
+"""Most threads a setting may ask for (OpenMP aborts the process on absurd counts)."""
+
 OMP_DEFAULTS = {"OMP_WAIT_POLICY": "PASSIVE"}
 """OpenMP settings applied (unless the user set them) before torch or faiss start OpenMP."""
 
@@ -42,3 +45,11 @@ def resolve_threads(requested: int) -> int:
     if requested < 0:
         raise ValueError(f"train.threads must be >= 0 (0 = auto), got {requested}")
     return requested if requested > 0 else AUTO_TORCH_THREADS
+
+
+def physical_memory() -> int:
+    """This machine's physical memory in bytes (0 where the system does not say)."""
+    try:
+        return int(os.sysconf("SC_PAGE_SIZE")) * int(os.sysconf("SC_PHYS_PAGES"))
+    except (ValueError, OSError, AttributeError):
+        return 0

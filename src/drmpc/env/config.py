@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 from drmpc.control.mpc_config import MPCConfig
+from drmpc.core.bounds import Bound, check_bounds, non_negative, positive, require
 from drmpc.core.config import (
     CrowdConfig,
     ObservationConfig,
@@ -55,6 +58,23 @@ class EnvConfig:
     max_recovery_steps: int = 40
     trail_length: int = 24
     render_size: tuple[int, int] = (480, 480)
+
+    BOUNDS: ClassVar[Mapping[str, Bound]] = {
+        "node_spacing": positive(10.0),
+        "max_recovery_steps": non_negative(100_000, integer=True),
+        "trail_length": non_negative(100_000, integer=True),
+        "render_size": Bound(16, 8192, integer=True, max_items=2),
+    }
+
+    def __post_init__(self) -> None:
+        check_bounds(self)
+        require(
+            self,
+            self.obs.mpc_actions <= self.mpc.horizon,
+            "obs.mpc_actions",
+            f"must be at most mpc.horizon = {self.mpc.horizon} (the plan's length), "
+            f"got {self.obs.mpc_actions}",
+        )
 
 
 @dataclass

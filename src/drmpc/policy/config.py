@@ -8,12 +8,14 @@ neither fixes a value.  Input sizes are never written here: they follow from
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import NamedTuple
+from typing import ClassVar, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
 
+from drmpc.core.bounds import Bound, check_bounds, finite, non_negative, positive, require, widths
 from drmpc.core.config import ObservationConfig, RobotConfig
 
 #: (v, w): the action dimension of the unicycle robot.
@@ -38,7 +40,13 @@ class ActionCellsConfig:
     v_edges: tuple[float, ...] = (0.0, 0.4, 0.8)
     w_edges: tuple[float, ...] = (-1.0, -1.0 / 3.0, 1.0 / 3.0, 1.0)
 
+    BOUNDS: ClassVar[Mapping[str, Bound]] = {
+        "v_edges": Bound(-100.0, 100.0, max_items=64),
+        "w_edges": Bound(-100.0, 100.0, max_items=64),
+    }
+
     def __post_init__(self) -> None:
+        check_bounds(self)
         for name, edges in (("v_edges", self.v_edges), ("w_edges", self.w_edges)):
             if len(edges) < 2 or any(b <= a for a, b in zip(edges, edges[1:], strict=False)):
                 raise ValueError(f"{name} must be at least two increasing values, got {edges}")
@@ -148,9 +156,42 @@ class NetworkConfig:
     layer_norm: bool = True
     head_init_scale: float = 0.1
 
+    BOUNDS: ClassVar[Mapping[str, Bound]] = {
+        **{
+            name: positive(4096, integer=True)
+            for name in (
+                "robot_embedding",
+                "gru_hidden",
+                "hh_heads",
+                "rh_heads",
+                "rh_dim",
+                "crowd_embedding",
+                "path_embedding",
+                "fused_dim",
+            )
+        },
+        **{
+            name: widths()
+            for name in (
+                "robot_hidden",
+                "crowd_hidden",
+                "path_hidden",
+                "fusion_hidden",
+                "head_hidden",
+                "critic_hidden",
+            )
+        },
+        "head_init_scale": non_negative(100.0),
+    }
+
     def __post_init__(self) -> None:
-        if self.gru_hidden % self.hh_heads != 0:
-            raise ValueError("gru_hidden must be divisible by hh_heads")
+        check_bounds(self)
+        require(
+            self,
+            self.gru_hidden % self.hh_heads == 0,
+            "gru_hidden",
+            f"must be divisible by hh_heads = {self.hh_heads}, got {self.gru_hidden}",
+        )
 
     @staticmethod
     def tiny() -> NetworkConfig:
@@ -228,6 +269,30 @@ class DRMPCConfig:
     exploration_decay_every: int = 250
     exploration_std_min: float = 0.005
 
+    BOUNDS: ClassVar[Mapping[str, Bound]] = {
+        "beta_init": finite(100.0),
+        "beta_clamp": Bound(0.0, 1.0, lo_open=True, optional=True),
+        "alpha_log_std_min": finite(100.0),
+        "alpha_log_std_max": finite(100.0),
+        "alpha_log_std_init": finite(100.0),
+        "exploration_std_init": non_negative(10.0),
+        "exploration_decay": Bound(0.0, 1.0, lo_open=True),
+        "exploration_decay_every": positive(1_000_000_000, integer=True),
+        "exploration_std_min": non_negative(10.0),
+    }
+
+    def __post_init__(self) -> None:
+        check_bounds(self)
+        lo, hi = self.alpha_log_std_min, self.alpha_log_std_max
+        require(self, lo < hi, "alpha_log_std_min", f"must be below alpha_log_std_max = {hi}")
+        require(
+            self,
+            lo <= self.alpha_log_std_init <= hi,
+            "alpha_log_std_init",
+            f"must be in [alpha_log_std_min, alpha_log_std_max] = [{lo}, {hi}], "
+            f"got {self.alpha_log_std_init}",
+        )
+
     @classmethod
     def reference(cls) -> DRMPCConfig:
         """The reference implementation's beta (documented alternative to the paper's)."""
@@ -252,6 +317,20 @@ class NaiveDRLConfig:
     log_std_min: float = -20.0
     log_std_max: float = 2.0
 
+    BOUNDS: ClassVar[Mapping[str, Bound]] = {
+        "log_std_min": finite(100.0),
+        "log_std_max": finite(100.0),
+    }
+
+    def __post_init__(self) -> None:
+        check_bounds(self)
+        require(
+            self,
+            self.log_std_min < self.log_std_max,
+            "log_std_min",
+            f"must be below log_std_max = {self.log_std_max}",
+        )
+
 
 @dataclass(frozen=True)
 class ResidualDRLConfig:
@@ -268,3 +347,19 @@ class ResidualDRLConfig:
     w_range: float = 2.0
     log_std_min: float = -20.0
     log_std_max: float = 2.0
+
+    BOUNDS: ClassVar[Mapping[str, Bound]] = {
+        "v_range": positive(100.0),
+        "w_range": positive(100.0),
+        "log_std_min": finite(100.0),
+        "log_std_max": finite(100.0),
+    }
+
+    def __post_init__(self) -> None:
+        check_bounds(self)
+        require(
+            self,
+            self.log_std_min < self.log_std_max,
+            "log_std_min",
+            f"must be below log_std_max = {self.log_std_max}",
+        )

@@ -111,6 +111,16 @@ def _scalar(value: np.ndarray) -> int:
     return int(np.asarray(value).reshape(-1)[0])
 
 
+def buffer_bytes(config: ObservationConfig, capacity: int) -> int:
+    """Bytes a full :class:`ReplayBuffer` of ``capacity`` transitions holds."""
+    per_obs = sum(
+        int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
+        for shape, dtype in observation_shapes(config).values()
+    )
+    # obs and next_obs; action, executed action, reward, terminated (float32); cell (int64).
+    return capacity * (2 * per_obs + (2 * ACTION_DIM + 2) * 4 + 8)
+
+
 class ReplayBuffer:
     """Ring buffer of transitions with O(1) insertion.
 

@@ -18,17 +18,19 @@ from __future__ import annotations
 import json
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import torch
 
+from drmpc.core.bounds import Bound, check_bounds, non_negative, positive
 from drmpc.core.config_io import from_dict, to_dict
 from drmpc.core.files import atomic_write_json, remove_stale_temporaries
 from drmpc.core.names import MODELS
+from drmpc.core.threads import MAX_THREADS, physical_memory
 from drmpc.env.config import OUTCOMES, EnvConfig
 from drmpc.env.crowd_env import PathCrowdEnv
 from drmpc.env.snapshot import restore, snapshot
@@ -37,7 +39,7 @@ from drmpc.policy.acting import Decision
 from drmpc.policy.store import save_checkpoint
 from drmpc.policy.threads import configure_torch_threads
 from drmpc.rl.agents import Agent, AgentConfig, make_agent
-from drmpc.rl.buffer import ReplayBuffer
+from drmpc.rl.buffer import ReplayBuffer, buffer_bytes
 from drmpc.rl.diagnostics import critic_check, horizon_steps
 from drmpc.rl.interrupt import TrainingInterruptedError, stop_requests
 from drmpc.rl.metrics_log import MetricsLog
@@ -102,6 +104,23 @@ class TrainConfig:
     tensorboard: bool = True
     episode_ends: str = "terminal"
 
+    BOUNDS: ClassVar[Mapping[str, Bound]] = {
+        "steps": positive(1_000_000_000, integer=True),
+        "seed": non_negative(2**32 - 1, integer=True),
+        "batch_size": positive(1_000_000, integer=True),
+        "updates_per_step": non_negative(1000, integer=True),
+        "warmup_steps": non_negative(1_000_000_000, integer=True),
+        "buffer_capacity": positive(100_000_000, integer=True),
+        "checkpoint_every": positive(1_000_000_000, integer=True),
+        "checkpoint_minutes": non_negative(1e6),
+        "window": positive(10_000_000, integer=True),
+        "log_every": positive(1_000_000_000, integer=True),
+        "threads": non_negative(MAX_THREADS, integer=True),
+    }
+
+    def __post_init__(self) -> None:
+        check_bounds(self)
+
 
 @dataclass(frozen=True)
 class ExperimentConfig:
@@ -125,26 +144,17 @@ def validate(cfg: ExperimentConfig) -> None:
     t = cfg.train
     if t.model not in MODELS:
         raise ValueError(f"unknown model {t.model!r}: use one of {', '.join(MODELS)}")
-    for name in (
-        "steps",
-        "batch_size",
-        "buffer_capacity",
-        "checkpoint_every",
-        "window",
-        "log_every",
-    ):
-        if getattr(t, name) < 1:
-            raise ValueError(f"train.{name} must be at least 1, got {getattr(t, name)}")
     if t.episode_ends not in EPISODE_ENDS:
         raise ValueError(
             f"train.episode_ends must be one of {', '.join(EPISODE_ENDS)}, got {t.episode_ends!r}"
         )
-    if t.updates_per_step < 0 or t.warmup_steps < 0:
-        raise ValueError("train.updates_per_step and train.warmup_steps must be >= 0")
-    if not t.checkpoint_minutes >= 0.0:
-        raise ValueError(f"train.checkpoint_minutes must be >= 0, got {t.checkpoint_minutes}")
-    if t.threads < 0:
-        raise ValueError(f"train.threads must be >= 0 (0 = auto), got {t.threads}")
+    need, have = buffer_bytes(cfg.env.obs, t.buffer_capacity), physical_memory()
+    if have and need > have:
+        raise ValueError(
+            f"train.buffer_capacity = {t.buffer_capacity:,} transitions of this observation "
+            f"layout (env.obs) need "
+            f"{need / 2**30:.1f} GiB, more than this machine's {have / 2**30:.1f} GiB of memory"
+        )
     if t.device.startswith("cuda") and not torch.cuda.is_available():
         raise ValueError(f"train.device is {t.device!r} but no CUDA device is available")
 

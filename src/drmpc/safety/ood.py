@@ -19,14 +19,17 @@ as ``OODConfig.compare_squared_distance`` for calibration against it.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass
-from typing import Literal
+from typing import ClassVar, Literal
 
 import faiss
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+
+from drmpc.core.bounds import Bound, check_bounds, non_negative, positive
+from drmpc.core.threads import MAX_THREADS
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -74,15 +77,20 @@ class OODConfig:
     query_threads: int = 1
     batch_threads: int = 0
 
+    BOUNDS: ClassVar[Mapping[str, Bound]] = {
+        "k": positive(100_000, integer=True),
+        "refit_every": positive(1_000_000_000, integer=True),
+        "scale_start": positive(1e3),
+        "scale_end": positive(1e3),
+        "reference_divisor": positive(1e3),
+        "query_threads": positive(MAX_THREADS, integer=True),
+        "batch_threads": non_negative(MAX_THREADS, integer=True),
+    }
+
     def __post_init__(self) -> None:
-        if self.k < 1:
-            raise ValueError(f"k must be >= 1, got {self.k}")
-        if self.refit_every < 1:
-            raise ValueError(f"refit_every must be >= 1, got {self.refit_every}")
+        check_bounds(self)
         if self.threshold_mode not in ("paper", "reference"):
             raise ValueError(f"unknown threshold_mode {self.threshold_mode!r}")
-        if self.reference_divisor <= 0:
-            raise ValueError("reference_divisor must be positive")
 
     @classmethod
     def reference(cls) -> OODConfig:

@@ -303,3 +303,63 @@ def test_unknown_name_lists_builtins() -> None:
 
 def test_scenario_error_is_a_value_error() -> None:
     assert issubclass(ScenarioError, ValueError)
+
+
+def _alias_bomb(depth: int) -> str:
+    lines = ["x0: &a0 [1, 1, 1, 1, 1, 1, 1, 1, 1]"]
+    for k in range(1, depth):
+        refs = ", ".join([f"*a{k - 1}"] * 9)
+        lines.append(f"x{k}: &a{k} [{refs}]")
+    lines.append(f"path: [{', '.join([f'*a{depth - 1}'] * 9)}]")
+    return "\n".join(lines) + "\n"
+
+
+@pytest.mark.parametrize(
+    ("text", "needle"),
+    [
+        # 9^10 elements once expanded, from about a kilobyte: refused before it is built.
+        (_alias_bomb(10), "more than 200,000 elements once its aliases are expanded"),
+        ("path: [[0, 0], [1" + "0" * 400 + ", 0]]\n", "path[1][0]: must lie in [-10000, 10000]"),
+        ("path: [[0, 0], [1.0e+308, 1.0e+308]]\n", "path[1][0]: must lie in [-10000, 10000]"),
+        ("path: [[0, 0], [0, -1.0e+9]]\n", "path[1][1]: must lie in [-10000, 10000]"),
+        ("path: [[0, 0], [9000, 0], [-9000, 1], [9000, 2]]\n", "m long; at most 20,000 m"),
+        ("path: [[0, 0], [10, 0]]\nhumans: {count: 1000000000}\n", "humans.count: must be"),
+        ("path: [[0, 0], [10, 0]]\ncorridor_width: 1.0e+300\n", "corridor_width: must lie in"),
+        ("path: [[0, 0], [10, 0]]\narena: [0, 0, 1.0e+9, 5]\n", "arena[2]: must lie in"),
+    ],
+)
+def test_hostile_files_are_refused_quickly_in_one_line(
+    tmp_path: pathlib.Path, text: str, needle: str
+) -> None:
+    import time
+
+    f = tmp_path / "hostile.yaml"
+    f.write_text(text)
+    t0 = time.perf_counter()
+    with pytest.raises(ScenarioError) as err:
+        load_scenario(str(f))
+    assert time.perf_counter() - t0 < 10.0  # no expansion, no allocation: far below a hang
+    assert needle in str(err.value) and "\n" not in str(err.value)
+
+
+def test_large_files_are_refused_before_parsing(tmp_path: pathlib.Path) -> None:
+    f = tmp_path / "long.yaml"
+    f.write_text("path: [" + ", ".join(f"[{i * 0.01:.2f}, 0]" for i in range(100_000)) + "]\n")
+    with pytest.raises(ScenarioError, match="larger than 1024 KiB"):
+        load_scenario(str(f))
+    f.write_text("path: [" + ", ".join(f"[{i * 0.01:.2f}, 0]" for i in range(10_001)) + "]\n")
+    with pytest.raises(ScenarioError, match="path: may hold at most 10,000 points, got 10,001"):
+        load_scenario(str(f))
+
+
+def test_a_replay_file_that_is_not_a_log_is_named_but_never_quoted(tmp_path: pathlib.Path) -> None:
+    secret = tmp_path / "secret.txt"
+    secret.write_text("root:x:0:0:root:/root:/bin/bash\n")
+    f = tmp_path / "s.yaml"
+    f.write_text(f"path: [[0, 0], [10, 0]]\nhumans: {{model: replay, replay: {secret}}}\n")
+    spec = load_scenario(str(f))
+    from drmpc.env.crowd_env import PathCrowdEnv
+
+    with pytest.raises(ValueError) as err:
+        PathCrowdEnv(scenario=spec).reset(seed=0)
+    assert str(secret) in str(err.value) and "root" not in str(err.value).replace(str(secret), "")

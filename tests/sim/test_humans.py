@@ -457,7 +457,10 @@ def test_builtin_log_unknown_name():
     ("text", "line", "what"),
     [
         ("0\t1\t1.0\t2.0\n1\t1\t1.5\n", 2, "expected 4 columns"),
-        ("0 1 1.0 2.0\n1 1 abc 2.0\n", 2, "x 'abc' is not a number"),
+        ("0 1 1.0 2.0\n1 1 abc 2.0\n", 2, "x is not a number"),
+        ("0 1 1.0 2.0\n1e30 1 1.0 2.0\n", 2, "frame must lie in [-1e+09, 1e+09]"),
+        (f"0 {2**70} 1.0 2.0\n", 1, "ped_id must lie in"),
+        ("0 1 1.7e308 -1.7e308\n", 1, "x must lie in [-10000, 10000]"),
         ("0 1 1.0 2.0\n\n1 1 nan 2.0\n", 3, "not finite"),
         ("0 1 1.0 inf\n", 1, "not finite"),
         ("frame ped_id x y\n0 1 1.0 2.0\n", 1, "is not a number"),
@@ -472,6 +475,7 @@ def test_loader_errors_name_file_and_line(tmp_path, text, line, what):
         load_pedestrian_log(path)
     message = str(err.value)
     assert f"{path}:{line}:" in message and what in message
+    assert "abc" not in message and "1.7e308" not in message  # the file's content is not quoted
     assert "\n" not in message
 
 
@@ -494,3 +498,10 @@ def test_loader_accepts_whitespace_and_unsorted_rows(tmp_path):
     np.testing.assert_array_equal(log.frames, [0, 0, 1])
     np.testing.assert_array_equal(log.ped_ids, [3, 7, 7])
     np.testing.assert_array_equal(log.xy, [[-1, -2], [1, 2], [2, 3]])
+
+
+def test_loader_refuses_a_frame_span_it_cannot_tabulate(tmp_path):
+    path = tmp_path / "span.txt"
+    path.write_text("0 1 1.0 2.0\n5000000 1 1.0 2.0\n")
+    with pytest.raises(PedestrianLogError, match="frames span 5,000,000, more than 1,000,000"):
+        load_pedestrian_log(path)

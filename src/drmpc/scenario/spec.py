@@ -34,12 +34,13 @@ from dataclasses import dataclass, field
 from typing import Any, NoReturn
 
 import numpy as np
-import yaml
 from numpy.typing import NDArray
 
+from drmpc.core.config import MAX_PEOPLE
 from drmpc.core.names import BUILTIN_LOGS, HUMAN_MODELS
 from drmpc.scenario.arena import Arena
 from drmpc.scenario.path import Path
+from drmpc.scenario.safe_yaml import MAX_YAML_BYTES, YAMLProblemError, parse_yaml
 
 Point = tuple[float, float]
 
@@ -75,6 +76,14 @@ PAPER_PATH_RADIUS = 4.0
 PAPER_ARENA_RADIUS = 5.0
 #: Roaming humans of the paper's crowd (paper: 6 ORCA humans).
 PAPER_HUMAN_COUNT = 6
+MAX_COORDINATE = 10_000.0
+"""Largest |x| or |y| of a scenario point, metres (paths and arenas are tens of metres)."""
+MAX_PATH_POINTS = 10_000
+"""Most points a scenario's path may list."""
+MAX_PATH_LENGTH = 20_000.0
+"""Longest path, metres (its nodes every 0.2 m: 100,000 nodes)."""
+MAX_NUMBER = 1e6
+"""Largest magnitude of any other number in a scenario file (widths, offsets)."""
 # 126 chords of a 4 m circle are 0.1994 m long, just under the reference node spacing of
 # 0.2 m: with the default spacing the densified nodes are the circle samples themselves, so
 # the path state's 20 nodes ahead look as far ahead (~4 m) as in the reference code.
@@ -351,40 +360,6 @@ def load_scenario(name_or_path: str | os.PathLike[str]) -> ScenarioSpec:
     _unknown_name(text)
 
 
-class _DuplicateKeyError(yaml.YAMLError):
-    """A mapping repeats a key (raised while parsing, reported as a :class:`ScenarioError`)."""
-
-    def __init__(self, key: Any, line: int):
-        super().__init__(f"duplicate key {key!r} at line {line}")
-        self.key = key
-        self.line = line
-
-
-class _StrictLoader(yaml.SafeLoader):
-    """Safe YAML loader that rejects duplicate keys (PyYAML silently keeps the last one)."""
-
-
-def _construct_mapping(loader: _StrictLoader, node: yaml.MappingNode) -> dict[Any, Any]:
-    loader.flatten_mapping(node)
-    out: dict[Any, Any] = {}
-    for key_node, value_node in node.value:
-        key = loader.construct_object(key_node, deep=True)
-        if not isinstance(key, str | int | float | bool | None):
-            raise yaml.constructor.ConstructorError(
-                None, None, f"a key must be a plain value, got {key!r}", key_node.start_mark
-            )
-        if key in out:
-            raise _DuplicateKeyError(key, key_node.start_mark.line + 1)
-        out[key] = loader.construct_object(value_node, deep=True)
-    return out
-
-
-_StrictLoader.add_constructor(
-    yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG,
-    _construct_mapping,
-)
-
-
 def _show(value: Any) -> str:
     """Render a value on one short line for an error message."""
     text = repr(value)
@@ -423,29 +398,40 @@ class _Checker:
             for i, v in enumerate(value):
                 self.finite(v, f"{where}[{i}]")
 
-    def number(self, value: Any, where: str) -> float:
+    def number(self, value: Any, where: str, limit: float = MAX_NUMBER) -> float:
         # bool is an int in Python; `true` where a number belongs is a mistake.
         if isinstance(value, bool) or not isinstance(value, int | float):
             self.fail(where, "must be a number", value)
+        # The range first: a 400-digit integer overflows float() and math.isfinite().
+        if isinstance(value, int) and abs(value) > limit:
+            self.fail(where, f"must lie in [-{limit:g}, {limit:g}]", value)
         if not math.isfinite(value):
             self.fail(where, "number must be finite", value)
+        if abs(value) > limit:
+            self.fail(where, f"must lie in [-{limit:g}, {limit:g}]", value)
         return float(value)
 
-    def numbers(self, value: Any, where: str, n: int, what: str) -> tuple[float, ...]:
+    def numbers(
+        self, value: Any, where: str, n: int, what: str, limit: float = MAX_NUMBER
+    ) -> tuple[float, ...]:
         if not isinstance(value, list) or len(value) != n:
             self.fail(where, f"must be {what}", value)
-        return tuple(self.number(v, f"{where}[{i}]") for i, v in enumerate(value))
+        return tuple(self.number(v, f"{where}[{i}]", limit) for i, v in enumerate(value))
 
-    def points(self, value: Any, where: str, min_points: int) -> tuple[Point, ...]:
+    def points(
+        self, value: Any, where: str, min_points: int, max_points: int = MAX_PATH_POINTS
+    ) -> tuple[Point, ...]:
         if not isinstance(value, list):
             self.fail(where, "must be a list of [x, y] points", value)
         if len(value) < min_points:
             self.fail(where, f"needs at least {min_points} points, got {len(value)}", value)
+        if len(value) > max_points:
+            self.fail(where, f"may hold at most {max_points:,} points, got {len(value):,}")
         pts = []
         for i, p in enumerate(value):
             if not isinstance(p, list) or len(p) != 2:
                 self.fail(f"{where}[{i}]", "point must be a pair of numbers [x, y]", p)
-            x, y = (self.number(c, f"{where}[{i}][{j}]") for j, c in enumerate(p))
+            x, y = (self.number(c, f"{where}[{i}][{j}]", MAX_COORDINATE) for j, c in enumerate(p))
             pts.append((x, y))
         return tuple(pts)
 
@@ -455,8 +441,8 @@ class _Checker:
         if not isinstance(raw, Mapping):
             self.fail("humans", "must be a mapping of crowd settings", raw)
         count = raw.get("count", PAPER_HUMAN_COUNT)
-        if isinstance(count, bool) or not isinstance(count, int) or count < 0:
-            self.fail("humans.count", "must be a non-negative integer", count)
+        if isinstance(count, bool) or not isinstance(count, int) or not 0 <= count <= MAX_PEOPLE:
+            self.fail("humans.count", f"must be an integer in [0, {MAX_PEOPLE}]", count)
         model = raw.get("model", "orca")
         if model not in HUMAN_MODELS:
             close = difflib.get_close_matches(str(model), HUMAN_MODELS, n=1)
@@ -464,7 +450,7 @@ class _Checker:
             self.fail(
                 "humans.model", f"unknown model{hint} (one of {', '.join(HUMAN_MODELS)})", model
             )
-        static = self.points(raw.get("static", []), "humans.static", 0)
+        static = self.points(raw.get("static", []), "humans.static", 0, MAX_PEOPLE)
         replay: pathlib.Path | None = None
         offset: tuple[float, float, float] | None = None
         if model == "replay":
@@ -510,22 +496,20 @@ class _Checker:
 
 def _load_file(file: pathlib.Path, label: str) -> ScenarioSpec:
     try:
+        if file.stat().st_size > MAX_YAML_BYTES:
+            raise ScenarioError(
+                f"{label}: the file is larger than {MAX_YAML_BYTES // 1024} KiB (scenario "
+                "files describe paths and crowds; a longer path belongs in fewer points)"
+            )
         text = file.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as err:
-        raise ScenarioError(f"{label}: cannot read scenario file: {err}") from None
+    except OSError as err:
+        raise ScenarioError(f"{label}: cannot read scenario file: {err.strerror}") from None
+    except UnicodeDecodeError:
+        raise ScenarioError(f"{label}: cannot read scenario file: not UTF-8 text") from None
     try:
-        # _StrictLoader is a SafeLoader: no arbitrary Python objects are built.
-        data = yaml.load(text, Loader=_StrictLoader)
-    except _DuplicateKeyError as err:
-        raise ScenarioError(
-            f"{label}: {err.key}: duplicate key at line {err.line} (each key may appear once)"
-        ) from None
-    except yaml.YAMLError as err:
-        mark = getattr(err, "problem_mark", None)
-        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
-        problem = getattr(err, "problem", None) or str(err)
-        problem = " ".join(str(problem).split())
-        raise ScenarioError(f"{label}: not valid YAML{where}: {problem}") from None
+        data = parse_yaml(text)
+    except YAMLProblemError as err:
+        raise ScenarioError(f"{label}: {err}") from None
     check = _Checker(label, file.resolve().parent)
     if data is None:
         check.fail("(top level)", "the file is empty; a scenario needs at least path:")
@@ -546,8 +530,11 @@ def _load_file(file: pathlib.Path, label: str) -> ScenarioSpec:
     if not isinstance(closed, bool):
         check.fail("closed", "must be true or false", closed)
     pts = np.asarray(points, dtype=np.float64)
-    if not np.any(np.linalg.norm(np.diff(pts, axis=0), axis=1) > 1e-9):
+    length = float(np.linalg.norm(np.diff(pts, axis=0), axis=1).sum())
+    if not length > 1e-9:
         check.fail("path", "has zero length (all points coincide)", data["path"])
+    if length > MAX_PATH_LENGTH:
+        check.fail("path", f"is {length:,.0f} m long; at most {MAX_PATH_LENGTH:,.0f} m")
     width = check.number(data.get("corridor_width", PAPER_CORRIDOR_WIDTH), "corridor_width")
     if width <= 0:
         check.fail("corridor_width", "must be positive", data["corridor_width"])
@@ -555,7 +542,7 @@ def _load_file(file: pathlib.Path, label: str) -> ScenarioSpec:
     arena: tuple[float, float, float, float] | None = None
     if data.get("arena") is not None:
         xmin, ymin, xmax, ymax = check.numbers(
-            data["arena"], "arena", 4, "[xmin, ymin, xmax, ymax]"
+            data["arena"], "arena", 4, "[xmin, ymin, xmax, ymax]", MAX_COORDINATE
         )
         if not (xmin < xmax and ymin < ymax):
             check.fail("arena", "needs xmin < xmax and ymin < ymax", data["arena"])

@@ -6,6 +6,10 @@ and lines starting with ``#`` are skipped so that users can annotate their own l
 
 The ETH (``eth``, ``hotel``) and UCY (``zara1``) logs ship with the package in
 ``drmpc/data/pedestrians/`` (see the README there for sources and caveats).
+
+A log named in a scenario file may be any file, so it is read as data with bounded cost:
+its size, its values and its frame span are capped, and no error message quotes the file's
+content (only its name, the line and the column).
 """
 
 from __future__ import annotations
@@ -25,6 +29,15 @@ FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
 _COLUMNS = "frame ped_id x y"
+MAX_LOG_BYTES = 64 << 20
+"""Largest log file read (64 MiB; the shipped logs are under 1 MiB)."""
+MAX_COORDINATE = 10_000.0
+"""Largest |x| or |y|, metres."""
+MAX_INDEX = 10**9
+"""Largest |frame| or |ped_id|."""
+MAX_FRAME_SPAN = 1_000_000
+"""Most frames from a log's first to its last (about 4.6 days at 0.4 s); the replay keeps a
+table of every frame."""
 
 
 class PedestrianLogError(ValueError):
@@ -83,21 +96,23 @@ class PedestrianLog:
         return self.frames[mask], self.xy[mask]
 
 
-def _parse_number(token: str, what: str, where: str) -> float:
+def _parse_number(token: str, what: str, where: str, limit: float = MAX_COORDINATE) -> float:
     try:
         value = float(token)
     except ValueError:
-        raise PedestrianLogError(f"{where}: {what} {token!r} is not a number") from None
+        raise PedestrianLogError(f"{where}: {what} is not a number") from None
     if not math.isfinite(value):
-        raise PedestrianLogError(f"{where}: {what} {token!r} is not finite")
+        raise PedestrianLogError(f"{where}: {what} is not finite")
+    if abs(value) > limit:
+        raise PedestrianLogError(f"{where}: {what} must lie in [-{limit:g}, {limit:g}]")
     return value
 
 
 def _parse_integer(token: str, what: str, where: str) -> int:
-    value = _parse_number(token, what, where)
+    value = _parse_number(token, what, where, MAX_INDEX)
     # Some logs write integer columns as floats ("780.0"); accept those, reject 1.5.
     if value != math.floor(value):
-        raise PedestrianLogError(f"{where}: {what} {token!r} is not an integer")
+        raise PedestrianLogError(f"{where}: {what} is not an integer")
     return int(value)
 
 
@@ -125,9 +140,7 @@ def parse_pedestrian_log(text: str, source: str) -> PedestrianLog:
         where = f"{source}:{number}"
         tokens = stripped.split()
         if len(tokens) != 4:
-            raise PedestrianLogError(
-                f"{where}: expected 4 columns ({_COLUMNS}), got {len(tokens)}: {stripped[:60]!r}"
-            )
+            raise PedestrianLogError(f"{where}: expected 4 columns ({_COLUMNS}), got {len(tokens)}")
         frames.append(_parse_integer(tokens[0], "frame", where))
         ped_ids.append(_parse_integer(tokens[1], "ped_id", where))
         xs.append(_parse_number(tokens[2], "x", where))
@@ -138,6 +151,12 @@ def parse_pedestrian_log(text: str, source: str) -> PedestrianLog:
 
     frame_arr = np.asarray(frames, dtype=np.int64)
     ped_arr = np.asarray(ped_ids, dtype=np.int64)
+    span = int(frame_arr.max() - frame_arr.min())
+    if span > MAX_FRAME_SPAN:
+        raise PedestrianLogError(
+            f"{source}: frames span {span:,}, more than {MAX_FRAME_SPAN:,} (the replay keeps "
+            "a table of every frame)"
+        )
     xy = np.column_stack([np.asarray(xs), np.asarray(ys)]).astype(np.float64)
     order = np.lexsort((ped_arr, frame_arr))
     frame_arr, ped_arr, xy = frame_arr[order], ped_arr[order], xy[order]
@@ -164,13 +183,17 @@ def load_pedestrian_log(path: str | Path) -> PedestrianLog:
     """
     p = Path(path)
     try:
+        if p.is_file() and p.stat().st_size > MAX_LOG_BYTES:
+            raise PedestrianLogError(f"{p}: larger than {MAX_LOG_BYTES >> 20} MiB")
         text = p.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise FileNotFoundError(f"pedestrian log not found: {p}") from None
     except IsADirectoryError:
         raise PedestrianLogError(f"{p}: is a directory, not a pedestrian log") from None
-    except UnicodeDecodeError as exc:
-        raise PedestrianLogError(f"{p}: not a text file ({exc.reason})") from None
+    except UnicodeDecodeError:
+        raise PedestrianLogError(f"{p}: not a UTF-8 text file") from None
+    except OSError as exc:
+        raise PedestrianLogError(f"{p}: cannot be read ({exc.strerror})") from None
     return parse_pedestrian_log(text, str(p))
 
 

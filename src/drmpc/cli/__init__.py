@@ -39,6 +39,7 @@ def build_parser(
 
     episodes.add_parsers(sub, show_all)
     train.add_parser(sub, with_train_options, show_all)
+    train.add_departures_parser(sub)
     experiments.add_parsers(sub, with_train_options, show_all)
     actor_learner.add_parsers(sub, with_config_options=with_train_options, show_all=show_all)
     return parser

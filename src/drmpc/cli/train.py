@@ -43,10 +43,10 @@ def cmd_train(args: argparse.Namespace) -> int:
         _note_machine_changes(args.resume, trainer.machine_changes)
     else:
         cfg = ExperimentConfig(
-            train=TrainConfig(model=args.model, steps=args.steps, seed=args.seed)
+            train=_options(TrainConfig, model=args.model, steps=args.steps, seed=args.seed)
         )
         cfg = apply_overrides(cfg, overrides_from_args(args))
-        out = args.out or f"runs/{args.model}-seed{args.seed}"
+        out = _out(args, f"runs/{args.model}-seed{args.seed}")
         if (Path(out) / "checkpoint.pt").exists():
             raise CLIError(f"{out} already holds a run; use --resume {out} or another --out")
         trainer = Trainer(cfg, out, progress=not args.quiet)
@@ -59,6 +59,24 @@ def cmd_train(args: argparse.Namespace) -> int:
     eprint(f"wrote {final} in {time.perf_counter() - t0:.0f} s")
     print(str(final))
     return 0
+
+
+def _options(cls: Any, **values: Any) -> Any:
+    """``cls(**values)`` from same-named options: a bad value names the option (``--seed``)."""
+    from drmpc.core.bounds import ConfigValueError
+
+    try:
+        return cls(**values)
+    except ConfigValueError as exc:
+        raise CLIError(f"--{exc.field} {exc.problem}") from None
+
+
+def _out(args: argparse.Namespace, default: str) -> str:
+    if args.out is None:
+        return default
+    if not str(args.out).strip():
+        raise CLIError(f"--out must name a folder, got {args.out!r}")
+    return str(args.out)
 
 
 def _note_machine_changes(folder: str, changes: list[str]) -> None:
@@ -92,9 +110,9 @@ def _train_offline(args: argparse.Namespace) -> int:
         )
         _note_machine_changes(args.resume, trainer.machine_changes)
     else:
-        cfg = ExperimentConfig(train=TrainConfig(model=args.model, seed=args.seed))
+        cfg = ExperimentConfig(train=_options(TrainConfig, model=args.model, seed=args.seed))
         cfg = apply_overrides(cfg, overrides_from_args(args))
-        out = args.out or f"runs/{args.model}-offline-seed{args.seed}"
+        out = _out(args, f"runs/{args.model}-offline-seed{args.seed}")
         if (Path(out) / "checkpoint.pt").exists():
             raise CLIError(f"{out} already holds a run; use --resume {out} or another --out")
         trainer = OfflineTrainer(
@@ -144,3 +162,64 @@ def add_parser(sub: Any, with_train_options: bool, show_all: bool) -> None:
     if with_train_options:
         add_experiment_options(tr, show_all)
     tr.set_defaults(func=cmd_train)
+
+
+def cmd_departures(args: argparse.Namespace) -> int:
+    """``drmpc departures RUN``: does departing from a_MPC pay where the critic says so?"""
+    from drmpc.core.files import dumps_json
+    from drmpc.eval.departure_check import (
+        departure_check,
+        load_training_agent,
+        summarise_departures,
+    )
+
+    for flag, value, hi in (
+        ("--episodes", args.episodes, 10_000),
+        ("--states", args.states, 10**6),
+    ):
+        if not 1 <= value <= hi:
+            raise CLIError(f"{flag} must be in [1, {hi:,}], got {value}")
+    if not 1 <= args.horizon <= 10_000:
+        raise CLIError(f"--horizon must be in [1, 10,000], got {args.horizon}")
+    if not (Path(args.run) / "config.json").is_file():
+        raise CLIError(f"{args.run} is not a run folder (no config.json)")
+    agent, cfg = load_training_agent(args.run)
+    samples = departure_check(
+        agent, cfg, args.episodes, args.seed, args.horizon, max_states=args.states
+    )
+    summary = summarise_departures(samples)
+    if args.json:
+        print(dumps_json(summary))
+        return 0
+    print(f"{args.run}: {summary.get('all', {}).get('states', 0)} departing states")
+    print("band      states  critic: Q(a)-Q(a_MPC)  world: G(a)-G(a_MPC) [95%]  sign agrees")
+    for band, s in summary.items():
+        if not isinstance(s, dict) or not s.get("states"):
+            continue
+        ci = s["realised_ci95"]
+        print(
+            f"{band:8s} {s['states']:7d}  {s['predicted']:+21.2f}  {s['realised']:+11.2f}"
+            f" +- {ci if ci is not None else float('nan'):<10.2f}  {s['sign_agrees']:11.0%}"
+        )
+    if "correlation" in summary:
+        print(f"correlation of predicted and realised advantage: {summary['correlation']:+.2f}")
+    return 0
+
+
+def add_departures_parser(sub: Any) -> None:
+    """Add ``departures`` (a learning diagnostic of a run's critic) to the subparsers."""
+    dp = sub.add_parser(
+        "departures",
+        help="check a DR-MPC run's critic: do its departures from a_MPC pay?",
+        description="At states where the run's deterministic policy departs from a_MPC, "
+        "compare the critic's Q(s, a) - Q(s, a_MPC) with the paired return difference of "
+        "two simulator branches (take a, or a_MPC, then follow the policy). Reads the run's "
+        "checkpoint.pt; see docs/diagnostics.md.",
+    )
+    dp.add_argument("run", help="a dr-mpc or dr-mpc-ood run folder with a checkpoint.pt")
+    dp.add_argument("--episodes", type=int, default=10, help="episodes walked (default 10)")
+    dp.add_argument("--states", type=int, default=150, help="most states branched (default 150)")
+    dp.add_argument("--horizon", type=int, default=60, help="steps per branch (default 60)")
+    dp.add_argument("--seed", type=int, default=0, help="base seed of the episodes")
+    dp.add_argument("--json", action="store_true", help="print one JSON object")
+    dp.set_defaults(func=cmd_departures)

@@ -1,0 +1,203 @@
+"""Does departing from a_MPC pay where the critic says it does?
+
+A DR-MPC policy departs from the MPC action wherever its actor, climbing the critic, finds
+Q(s, a_policy) above Q(s, a_MPC). Whether those departures actually pay is measured here
+with paired branches of the simulator: at a state where the deterministic policy departs,
+the environment is snapshotted, and two rollouts are run from it:
+
+* **depart**: take the policy's action a, then follow the policy;
+* **stay**: take a_MPC instead, then follow the same policy.
+
+Both branches share the world's random state (:mod:`drmpc.env.snapshot` restores it), so
+their difference isolates the one-step choice: the discounted return difference
+``G_depart - G_stay`` is a Monte-Carlo sample of the policy's advantage
+``Q^pi(s, a) - Q^pi(s, a_MPC)``, and the critic's own estimate of it is
+``Q(s, a) - Q(s, a_MPC)`` (mean of the critics). A critic that says departures pay where they
+do not, or far more than they do, is what makes learning move the policy away from MPC at a
+loss (issue: learning must pay).
+
+Returns are plain (no entropy bonus); the soft Q also holds the discounted bonus of later
+states, which is nearly the same in both branches because both follow the same policy after
+the first step.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from drmpc.core.config_io import from_dict
+from drmpc.env.crowd_env import PathCrowdEnv
+from drmpc.env.snapshot import restore, snapshot
+from drmpc.eval.runner import DISTANCE_BANDS, distance_band, evaluation_seeds
+from drmpc.obs.builder import Observation
+from drmpc.policy.networks import obs_to_tensors, prepare_inputs
+from drmpc.rl.agents import Agent
+from drmpc.rl.trainer import ExperimentConfig
+from drmpc.rl.validate import load_resumable
+
+DEPART_TOLERANCE = 1e-3
+"""An action departs from a_MPC when a component differs by more than this (m/s, rad/s)."""
+
+
+@dataclass(frozen=True)
+class DepartureSample:
+    """One state where the policy departs, with the critic's and the world's verdicts.
+
+    Attributes:
+        predicted: Q(s, a) - Q(s, a_MPC), the critics' mean.
+        realised: G_depart - G_stay, the paired discounted returns.
+        nearest: edge distance to the nearest observed person, metres (inf with nobody).
+        departure: the largest component of |a - a_MPC|.
+    """
+
+    predicted: float
+    realised: float
+    nearest: float
+    departure: float
+
+
+def load_training_agent(run: str | Path) -> tuple[Agent, ExperimentConfig]:
+    """The agent (actor and critics) of a run's ``checkpoint.pt``, with its config.
+
+    Raises:
+        CheckpointError: no valid training checkpoint.
+        ValueError: the model kind has no critic of (s, a) (only DR-MPC kinds are checked).
+    """
+    run = Path(run)
+    cfg = from_dict(ExperimentConfig, json.loads((run / "config.json").read_text()), saved=True)
+    if not cfg.train.model.startswith("dr-mpc"):
+        raise ValueError(f"the departure check is for dr-mpc runs, {run} holds {cfg.train.model}")
+    state = load_resumable(run / "checkpoint.pt", kind="training-state")
+    agent = Agent(
+        cfg.train.model, cfg.agent, cfg.env.obs, cfg.env.robot, torch.device("cpu"), seed=0
+    )
+    agent.load_state_dict(state["agent"])
+    return agent, cfg
+
+
+@torch.no_grad()
+def _q(agent: Agent, obs: Observation, actions: np.ndarray) -> np.ndarray:
+    """Mean critic Q of each row of ``actions`` in state ``obs``."""
+    n = actions.shape[0]
+    batch = {k: np.repeat(v[None], n, axis=0) for k, v in obs.items()}
+    s = obs_to_tensors(batch, agent.device)
+    a = torch.as_tensor(actions, dtype=torch.float32, device=agent.device)[:, None]
+    critics = agent.learner.critics
+    q = critics.q_values(critics.encode(prepare_inputs(s)), a)
+    return q.squeeze(-1).mean(0).cpu().numpy().astype(np.float64)
+
+
+def _rollout(
+    env: PathCrowdEnv, agent: Agent, first: np.ndarray, horizon: int, discount: float
+) -> float:
+    """Discounted return of ``first`` then the deterministic policy, up to ``horizon`` steps."""
+    total, weight, action = 0.0, 1.0, first
+    for _ in range(horizon):
+        obs, reward, terminated, truncated, _info = env.step(action)
+        total += weight * reward
+        if terminated or truncated:
+            break
+        weight *= discount
+        action = agent.act(obs, explore=False, step=0).action
+    return total
+
+
+def _nearest(obs: Observation, radii: float) -> float:
+    """Edge distance to the nearest observed person (slot 0; histories oldest first)."""
+    n = int(obs["human_lengths"][0])
+    if n == 0:
+        return math.inf
+    return float(np.linalg.norm(obs["humans"][0, n - 1])) - radii
+
+
+def departure_check(
+    agent: Agent,
+    cfg: ExperimentConfig,
+    episodes: int = 10,
+    seed: int = 0,
+    horizon: int = 60,
+    every: int = 3,
+    max_states: int = 150,
+) -> list[DepartureSample]:
+    """Paired depart/stay branches at the states where the policy departs from a_MPC.
+
+    Args:
+        agent: the trained agent (its critics give the prediction).
+        cfg: the run's config (environment, scenario, discount).
+        episodes: seeded evaluation episodes walked by the deterministic policy.
+        seed: base seed of the episodes (those of ``drmpc evaluate``).
+        horizon: steps per branch (gamma ** 60 = 0.05 at the paper's 0.95).
+        every: a departing state is branched every ``every``-th step at most.
+        max_states: stop after this many branched states.
+    """
+    discount = cfg.agent.dsac.discount
+    env = PathCrowdEnv(cfg.train.scenario, cfg.env)
+    radii = cfg.env.robot.radius + cfg.env.crowd.radius
+    samples: list[DepartureSample] = []
+    for i, s in enumerate(evaluation_seeds(seed, episodes)):
+        obs, _ = env.reset(seed=s, options={"leg": i % len(env.paths)})
+        since = every
+        while len(samples) < max_states:
+            action = agent.act(obs, explore=False, step=0).action
+            mpc = obs["mpc_actions"][0].astype(np.float64)
+            departure = float(np.abs(action - mpc).max())
+            since += 1
+            if departure > DEPART_TOLERANCE and since >= every:
+                since = 0
+                q = _q(agent, obs, np.stack([action, mpc]))
+                state = snapshot(env)
+                g_depart = _rollout(env, agent, action, horizon, discount)
+                restore(env, state)
+                g_stay = _rollout(env, agent, mpc, horizon, discount)
+                restore(env, state)
+                samples.append(
+                    DepartureSample(
+                        float(q[0] - q[1]), g_depart - g_stay, _nearest(obs, radii), departure
+                    )
+                )
+            obs, _r, terminated, truncated, _info = env.step(action)
+            if terminated or truncated:
+                break
+        if len(samples) >= max_states:
+            break
+    return samples
+
+
+def summarise_departures(samples: list[DepartureSample]) -> dict[str, Any]:
+    """Means with 95% t half-widths, the share where the critic's sign is right, by distance."""
+    if not samples:
+        return {"states": 0}
+    pred = np.array([x.predicted for x in samples])
+    real = np.array([x.realised for x in samples])
+    near = np.array([x.nearest for x in samples])
+
+    def stats(mask: np.ndarray) -> dict[str, Any]:
+        n = int(mask.sum())
+        if n == 0:
+            return {"states": 0}
+        p, r = pred[mask], real[mask]
+        half = 1.96 * float(r.std(ddof=1)) / math.sqrt(n) if n > 1 else None
+        return {
+            "states": n,
+            "predicted": float(p.mean()),
+            "realised": float(r.mean()),
+            "realised_ci95": half,
+            "critic_says_pays": float((p > 0).mean()),
+            "actually_pays": float((r > 0).mean()),
+            "sign_agrees": float((np.sign(p) == np.sign(r)).mean()),
+        }
+
+    out: dict[str, Any] = {"all": stats(np.ones_like(pred, bool))}
+    band = np.array([distance_band(d) for d in near])
+    for name in DISTANCE_BANDS:
+        out[name] = stats(band == name)
+    if len(samples) > 2 and pred.std() > 0 and real.std() > 0:
+        out["correlation"] = float(np.corrcoef(pred, real)[0, 1])
+    return out

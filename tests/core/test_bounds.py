@@ -129,3 +129,11 @@ def test_evaluation_episode_and_seed_ranges(capsys):
     assert "--episodes must be in [1, 1,000,000]" in capsys.readouterr().err
     assert main(["evaluate", "--policy", "mpc", "--seed", "-1"]) == 2
     assert "--seed must be in [0, " in capsys.readouterr().err
+
+
+def test_huge_integers_are_compared_exactly():
+    big = 10**400
+    assert not positive(1000, integer=True).admits(big)
+    assert not positive(1e6).admits(big) and positive(allow_inf=True).admits(big)
+    with pytest.raises(ConfigValueError, match=r"train\.steps must be an integer in"):
+        apply_overrides(ExperimentConfig(), {"train.steps": big})

@@ -93,6 +93,9 @@ class Bound:
             return False
         if self.integer and not isinstance(value, int):
             return False
+        if isinstance(value, int):  # exact: a huge integer overflows math.isnan
+            above = value > self.lo if self.lo_open else value >= self.lo
+            return above and (value < self.hi if self.hi_open else value <= self.hi)
         if math.isnan(value):
             return False
         if math.isinf(value):

@@ -110,10 +110,22 @@ def _header(frames: list[bytes], kinds: tuple[str, ...]) -> dict[str, Any]:
     return head
 
 
+def _finite_number(v: Any) -> bool:
+    """A JSON number that is a finite float (an integer beyond float range is not)."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        return False
+    try:
+        return math.isfinite(float(v))
+    except OverflowError:
+        return False
+
+
 def _int(head: Mapping[str, Any], name: str, low: int = 0) -> int:
     v = head.get(name)
-    if isinstance(v, bool) or not isinstance(v, int) or v < low:
-        raise StreamError(f"message field {name} must be an integer >= {low}, got {v!r}")
+    if isinstance(v, bool) or not isinstance(v, int) or not low <= v < 2**63:
+        raise StreamError(
+            f"message field {name} must be an integer in [{low}, 2^63), got {v!r:.40}"
+        )
     return v
 
 
@@ -242,12 +254,8 @@ def decode_transition(
                         f"{tuple(shape)} {np.dtype(dtype).name}"
                     )
     reward = head.get("reward")
-    if (
-        isinstance(reward, bool)
-        or not isinstance(reward, (int, float))
-        or not math.isfinite(reward)
-    ):
-        raise StreamError(f"transition reward must be a finite number, got {reward!r}")
+    if not _finite_number(reward):
+        raise StreamError(f"transition reward must be a finite number, got {reward!r:.40}")
     terminated = head.get("terminated")
     if not isinstance(terminated, bool):
         raise StreamError(f"transition terminated must be true or false, got {terminated!r}")
@@ -259,11 +267,7 @@ def decode_transition(
         raise StreamError(f"transition outcome must be a string or null, got {outcome!r}")
     info = head.get("info", {})
     if not isinstance(info, dict) or not all(
-        isinstance(k, str)
-        and isinstance(v, (int, float))
-        and not isinstance(v, bool)
-        and math.isfinite(v)
-        for k, v in info.items()
+        isinstance(k, str) and _finite_number(v) for k, v in info.items()
     ):
         raise StreamError("transition info must map names to finite numbers")
     return seq, Transition(

@@ -35,7 +35,7 @@ def run(tmp_path_factory):
 
 
 def test_branches_are_paired_and_repeatable(run):
-    agent, cfg = load_training_agent(run)
+    agent, cfg, _ = load_training_agent(run)
     first = departure_check(agent, cfg, episodes=2, horizon=15, every=1, max_states=6)
     again = departure_check(agent, cfg, episodes=2, horizon=15, every=1, max_states=6)
     assert len(first) == 6
@@ -67,3 +67,20 @@ def test_cli_prints_one_json_object(run, capsys):
 
     out = json.loads(capsys.readouterr().out)
     assert out["all"]["states"] <= 3
+
+
+def test_refitting_moves_only_the_critics(run):
+    import torch
+
+    from drmpc.eval.departure_check import refit_critics
+
+    agent, cfg, buffer = load_training_agent(run, with_buffer=True)
+    assert buffer is not None and len(buffer) == 40
+    actor = {k: v.clone() for k, v in agent.actor.state_dict().items()}
+    critics = {k: v.clone() for k, v in agent.learner.critics.state_dict().items()}
+    temps = agent.learner.log_temp_alpha.detach().clone()
+    refit_critics(agent, cfg, buffer, updates=5)
+    assert all(torch.equal(v, agent.actor.state_dict()[k]) for k, v in actor.items())
+    assert torch.equal(temps, agent.learner.log_temp_alpha.detach())
+    after = agent.learner.critics.state_dict()
+    assert any(not torch.equal(v, after[k]) for k, v in critics.items())

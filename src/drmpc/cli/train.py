@@ -170,6 +170,7 @@ def cmd_departures(args: argparse.Namespace) -> int:
     from drmpc.eval.departure_check import (
         departure_check,
         load_training_agent,
+        refit_critics,
         summarise_departures,
     )
 
@@ -183,7 +184,12 @@ def cmd_departures(args: argparse.Namespace) -> int:
         raise CLIError(f"--horizon must be in [1, 10,000], got {args.horizon}")
     if not (Path(args.run) / "config.json").is_file():
         raise CLIError(f"{args.run} is not a run folder (no config.json)")
-    agent, cfg = load_training_agent(args.run)
+    if not 0 <= args.refit_critic <= 10**7:
+        raise CLIError(f"--refit-critic must be in [0, 10,000,000], got {args.refit_critic}")
+    agent, cfg, buffer = load_training_agent(args.run, with_buffer=args.refit_critic > 0)
+    if buffer is not None:
+        eprint(f"training the critics {args.refit_critic:,} more updates on the run's buffer")
+        refit_critics(agent, cfg, buffer, args.refit_critic, args.seed)
     samples = departure_check(
         agent, cfg, args.episodes, args.seed, args.horizon, max_states=args.states
     )
@@ -221,5 +227,13 @@ def add_departures_parser(sub: Any) -> None:
     dp.add_argument("--states", type=int, default=150, help="most states branched (default 150)")
     dp.add_argument("--horizon", type=int, default=60, help="steps per branch (default 60)")
     dp.add_argument("--seed", type=int, default=0, help="base seed of the episodes")
+    dp.add_argument(
+        "--refit-critic",
+        type=int,
+        default=0,
+        metavar="N",
+        help="first train the critics N more updates on the run's buffer, the policy fixed "
+        "(does more training on the same data make the critic's advantages right?)",
+    )
     dp.add_argument("--json", action="store_true", help="print one JSON object")
     dp.set_defaults(func=cmd_departures)

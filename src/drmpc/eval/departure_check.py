@@ -39,6 +39,7 @@ from drmpc.eval.runner import DISTANCE_BANDS, distance_band, evaluation_seeds
 from drmpc.obs.builder import Observation
 from drmpc.policy.networks import obs_to_tensors, prepare_inputs
 from drmpc.rl.agents import Agent
+from drmpc.rl.buffer import ReplayBuffer
 from drmpc.rl.trainer import ExperimentConfig
 from drmpc.rl.validate import load_resumable
 
@@ -63,8 +64,14 @@ class DepartureSample:
     departure: float
 
 
-def load_training_agent(run: str | Path) -> tuple[Agent, ExperimentConfig]:
-    """The agent (actor and critics) of a run's ``checkpoint.pt``, with its config.
+def load_training_agent(
+    run: str | Path, with_buffer: bool = False
+) -> tuple[Agent, ExperimentConfig, ReplayBuffer | None]:
+    """The agent (actor and critics) of a run's ``checkpoint.pt``, its config and buffer.
+
+    Args:
+        run: the run folder.
+        with_buffer: also rebuild the replay buffer (else ``None``).
 
     Raises:
         CheckpointError: no valid training checkpoint.
@@ -79,7 +86,35 @@ def load_training_agent(run: str | Path) -> tuple[Agent, ExperimentConfig]:
         cfg.train.model, cfg.agent, cfg.env.obs, cfg.env.robot, torch.device("cpu"), seed=0
     )
     agent.load_state_dict(state["agent"])
-    return agent, cfg
+    buffer = None
+    if with_buffer:
+        buffer = ReplayBuffer(cfg.env.obs, cfg.train.buffer_capacity)
+        buffer.load_state_dict(state["buffer"])
+    return agent, cfg, buffer
+
+
+def refit_critics(
+    agent: Agent, cfg: ExperimentConfig, buffer: ReplayBuffer, updates: int, seed: int = 0
+) -> dict[str, float]:
+    """Train the critics further on the run's buffer with the policy held fixed.
+
+    The run's own update (same batch size, losses and targets) with the actor's, beta's and
+    the temperatures' learning rates set to 0, so only the critics and their targets move:
+    a departure check before and after tells a critic that lacks training (its advantages
+    improve with more updates on the same data) from one the data cannot teach.
+
+    Returns:
+        The metrics of the last update.
+    """
+    learner = agent.learner
+    for opt in (learner.actor_optimizer, learner.temperature_optimizer):
+        for group in opt.param_groups:
+            group["lr"] = 0.0  # AdamW's decoupled weight decay is scaled by lr too
+    rng = np.random.default_rng(seed)
+    metrics: dict[str, float] = {}
+    for _ in range(updates):
+        metrics = agent.update(buffer.sample(cfg.train.batch_size, rng))
+    return metrics
 
 
 @torch.no_grad()

@@ -253,7 +253,7 @@ def decode_transition(
                         f"array {prefix}/{key} is {a.shape} {a.dtype}, the learner expects "
                         f"{tuple(shape)} {np.dtype(dtype).name}"
                     )
-    reward = head.get("reward")
+    reward: Any = head.get("reward")
     if not _finite_number(reward):
         raise StreamError(f"transition reward must be a finite number, got {reward!r:.40}")
     terminated = head.get("terminated")

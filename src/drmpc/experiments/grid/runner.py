@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import contextlib
-import functools
 import json
 import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -96,9 +96,36 @@ def run_grid(
             ``reuse`` folder that holds no grid or is this grid's own.
         RuntimeError: ``ray_address`` given, and Ray is not installed or cannot connect.
     """
-    from drmpc.core.config_io import to_dict
-
     ray = _import_ray(ray_address) if ray_address is not None else None
+    _check_arguments(specs, workers, eval_episodes, ray_cpus)
+    root = Path(root)
+    sources = _reuse_sources(reuse, root)
+    eval_meta = _eval_meta(eval_scenario, eval_episodes, eval_seed)
+    jobs, done, copies = _plan_grid(
+        specs, root, baselines, base_overrides, eval_meta, sources, verbose
+    )
+    # Connected before anything is written, so that a bad address leaves no grid folder.
+    started_ray = bool(jobs) and ray_address is not None and _connect_ray(ray, ray_address)
+    backend = f"ray {ray_address}" if ray_address is not None else f"{workers} local workers"
+    with contextlib.ExitStack() as held:
+        if started_ray and ray is not None:
+            held.callback(ray.shutdown)  # last: after every lock is released
+        call = _GridCall(
+            root, name, specs, baselines, eval_meta, base_overrides, backend, verbose,
+            on_result, held, done,
+        )  # fmt: skip
+        call.run(jobs, copies, ray, ray_cpus, workers)
+    return GridResult(
+        root,
+        tuple(done[s.run_id] for s in specs),
+        tuple(done[b] for b in baselines),
+    )
+
+
+def _check_arguments(
+    specs: Sequence[RunSpec], workers: int, eval_episodes: int, ray_cpus: int
+) -> None:
+    """Raise ``ValueError`` for a bad count or a run that the grid lists twice."""
     if ray_cpus < 1:
         raise ValueError(f"ray_cpus must be at least 1, got {ray_cpus}")
     if workers < 0:
@@ -109,12 +136,24 @@ def run_grid(
     dupes = sorted({i for i in ids if ids.count(i) > 1})
     if dupes:
         raise ValueError(f"the grid has the run {dupes[0]} twice")
-    root = Path(root)
-    sources = _reuse_sources(reuse, root)
-    eval_meta = _eval_meta(eval_scenario, eval_episodes, eval_seed)
-    say: Callable[[str], None] = (
-        (lambda m: print(m, file=sys.stderr, flush=True)) if verbose else (lambda m: None)
-    )
+
+
+def _plan_grid(
+    specs: Sequence[RunSpec],
+    root: Path,
+    baselines: Sequence[str],
+    base_overrides: Mapping[str, Any] | None,
+    eval_meta: dict[str, Any],
+    sources: Sequence[Path],
+    verbose: bool,
+) -> tuple[list[_Job], dict[str, RunResult], list[tuple[RunSpec, Path]]]:
+    """Sort the baselines and runs, from their folders, into jobs, results and copies.
+
+    Returns the jobs to run (baselines first), the results of those already complete (or
+    of a run folder that cannot be used), and the runs to copy from a ``sources`` grid.
+    Reads only: nothing is locked or written.
+    """
+    from drmpc.core.config_io import to_dict
 
     jobs: list[_Job] = []
     done: dict[str, RunResult] = {}
@@ -137,131 +176,192 @@ def run_grid(
             jobs.append(job)
         if result is not None:
             done[spec.run_id] = result
+    return jobs, done, copies
 
-    # Connected before anything is written, so that a bad address leaves no grid folder.
-    started_ray = bool(jobs) and ray_address is not None and _connect_ray(ray, ray_address)
-    with contextlib.ExitStack() as held:
-        if started_ray and ray is not None:
-            held.callback(ray.shutdown)  # last: after every lock is released
 
-        old = _read_json(root / GRID_FILE) or {}
-        if (old.get("runs") or old.get("baselines")) and not _same_grid(
-            old, name, eval_meta, base_overrides
-        ):
-            say(
-                f"{name}: {root / GRID_FILE} listed a grid of another name, evaluation or base "
-                "overrides; its runs are not in this grid's tables"
-            )
-        backend = f"ray {ray_address}" if ray_address is not None else f"{workers} local workers"
-        write = functools.partial(
-            _write_grid_json, root, name, specs, baselines, eval_meta, base_overrides, backend
-        )
+def _busy(run_id: str, name: str, path: Path, owner: str) -> RunResult:
+    """The result of a run left alone because ``owner`` (another process) holds its lock."""
+    error = f"running in another process ({owner})"
+    return RunResult(run_id, name, path, "busy", error=error)
 
-        def record(r: RunResult) -> None:
-            done[r.run_id] = r
-            if on_result is not None:
-                on_result(r)
-            write(done)
 
-        # A run folder is locked while this process works on it, so that a second grid
-        # process on the same folder (a command started twice or on another machine, two
-        # parts that overlap) leaves a run in training alone instead of resuming it from the
-        # same checkpoint beside it. Local jobs are claimed one at a time, just before they
-        # start, so that such processes share the grid's runs between them.
-        specs_by_id = {s.run_id: s for s in specs}
-        releases: dict[str, contextlib.ExitStack] = {}
+@dataclass
+class _GridCall:
+    """One :func:`run_grid` call once planned: its results so far and the run locks it holds.
 
-        def busy(run_id: str, name: str, path: Path, owner: str) -> RunResult:
-            error = f"running in another process ({owner})"
-            return RunResult(run_id, name, path, "busy", error=error)
+    A run folder is locked while this process works on it, so that a second grid process
+    on the same folder (a command started twice or on another machine, two parts that
+    overlap) leaves a run in training alone instead of resuming it from the same
+    checkpoint beside it. Local jobs are claimed one at a time, just before they start, so
+    that such processes share the grid's runs between them.
+    """
 
-        def replan(job: _Job) -> tuple[_Job | None, RunResult | None]:
-            if job.action != "baseline":
-                spec = specs_by_id[job.run_id]
-                return _plan_run(spec, root, base_overrides, eval_meta, verbose)
-            if _eval_matches(job.path, eval_meta, job.eval_env):
-                return None, RunResult(job.run_id, job.name, job.path, "skipped")
-            return job, None
+    root: Path
+    name: str
+    specs: Sequence[RunSpec]
+    baselines: Sequence[str]
+    eval_meta: dict[str, Any]
+    base_overrides: Mapping[str, Any] | None
+    backend: str
+    verbose: bool
+    on_result: Callable[[RunResult], None] | None
+    held: contextlib.ExitStack
+    done: dict[str, RunResult]
+    releases: dict[str, contextlib.ExitStack] = field(default_factory=dict)
+    specs_by_id: dict[str, RunSpec] = field(init=False)
 
-        def take(job: _Job) -> _Job | None:
-            """Lock ``job``'s folder and plan it again (another process may have moved it on)."""
-            stack = contextlib.ExitStack()
-            held.callback(stack.close)
-            owner = _lock_run(job.path, stack)
-            if owner is not None:
-                record(busy(job.run_id, job.name, job.path, owner))
-                return None
-            try:
-                fresh, result = replan(job)
-            except ValueError as exc:  # another process left a run of another config there
-                failed = RunResult(job.run_id, job.name, job.path, "failed", error=_one_line(exc))
-                fresh, result = None, failed
-            if fresh is None:
-                stack.close()
-                if result is not None:
-                    record(result)
-                return None
-            releases[job.run_id] = stack
-            return fresh
+    def __post_init__(self) -> None:
+        self.specs_by_id = {s.run_id: s for s in self.specs}
 
-        def finish(r: RunResult) -> None:
-            record(r)
-            stack = releases.pop(r.run_id, None)
-            if stack is not None:
-                stack.close()
+    def say(self, message: str) -> None:
+        """A progress line on stderr, when verbose."""
+        if self.verbose:
+            print(message, file=sys.stderr, flush=True)
 
-        kept = []
-        for spec, source in copies:
-            path = root / "runs" / spec.run_id
-            owner = _lock_run(path, held)
-            if owner is None:
-                kept.append((spec, source))
-            else:
-                done[spec.run_id] = busy(spec.run_id, spec.name, path, owner)
-        for spec, source in kept:
-            done[spec.run_id] = _reuse_run(spec, source, root / "runs" / spec.run_id)
-            say(f"{name}: {spec.run_id} reused from {source} (same config and evaluation)")
-        for r in list(done.values()):
-            if on_result is not None:
-                on_result(r)
+    def write(self) -> None:
+        """Record the results so far in ``grid.json``."""
+        _write_grid_json(
+            self.root, self.name, self.specs, self.baselines, self.eval_meta,
+            self.base_overrides, self.backend, self.done,
+        )  # fmt: skip
+
+    def record(self, r: RunResult) -> None:
+        """Keep ``r``, hand it to ``on_result`` and record it in ``grid.json``."""
+        self.done[r.run_id] = r
+        if self.on_result is not None:
+            self.on_result(r)
+        self.write()
+
+    def replan(self, job: _Job) -> tuple[_Job | None, RunResult | None]:
+        """Plan ``job`` again from its folder as it is now, as :func:`_plan_grid` did."""
+        if job.action != "baseline":
+            spec = self.specs_by_id[job.run_id]
+            return _plan_run(spec, self.root, self.base_overrides, self.eval_meta, self.verbose)
+        if _eval_matches(job.path, self.eval_meta, job.eval_env):
+            return None, RunResult(job.run_id, job.name, job.path, "skipped")
+        return job, None
+
+    def take(self, job: _Job) -> _Job | None:
+        """Lock ``job``'s folder and plan it again (another process may have moved it on)."""
+        stack = contextlib.ExitStack()
+        self.held.callback(stack.close)
+        owner = _lock_run(job.path, stack)
+        if owner is not None:
+            self.record(_busy(job.run_id, job.name, job.path, owner))
+            return None
+        try:
+            fresh, result = self.replan(job)
+        except ValueError as exc:  # another process left a run of another config there
+            failed = RunResult(job.run_id, job.name, job.path, "failed", error=_one_line(exc))
+            fresh, result = None, failed
+        if fresh is None:
+            stack.close()
+            if result is not None:
+                self.record(result)
+            return None
+        self.releases[job.run_id] = stack
+        return fresh
+
+    def finish(self, r: RunResult) -> None:
+        """Record a job's result and release its run folder."""
+        self.record(r)
+        stack = self.releases.pop(r.run_id, None)
+        if stack is not None:
+            stack.close()
+
+    def run(
+        self,
+        jobs: list[_Job],
+        copies: Sequence[tuple[RunSpec, Path]],
+        ray: Any,
+        ray_cpus: int,
+        workers: int,
+    ) -> None:
+        """Copy the reusable runs, claim (Ray) or count the jobs, run them and report."""
+        self.warn_other_grid()
+        n_reused = self.copy_runs(copies)
+        for r in list(self.done.values()):
+            if self.on_result is not None:
+                self.on_result(r)
         if ray is not None:  # one driver hands every job to the cluster at once
-            taken = [take(j) for j in jobs]
+            taken = [self.take(j) for j in jobs]
             jobs = [j for j in taken if j is not None]
             free = jobs
         else:  # claimed later; split here for the summary only
             free = [j for j in jobs if not _is_locked(j.path)]
-        write(done)
+        self.write()
+        self.say(self.summary(free, len(jobs) - len(free), n_reused))
+        self.execute(jobs, ray, ray_cpus, workers)
+        self.report()
+
+    def execute(self, jobs: list[_Job], ray: Any, ray_cpus: int, workers: int) -> None:
+        """Run the jobs: as Ray tasks, in this process (``workers == 0``) or in a pool."""
+        if ray is not None and jobs:
+            _run_ray(ray, jobs, ray_cpus, self.finish)
+        elif workers == 0:
+            for job in jobs:
+                claimed = self.take(job)
+                if claimed is not None:
+                    self.finish(_execute(claimed))
+        elif jobs:
+            _run_pool(jobs, workers, self.take, self.finish)
+
+    def report(self) -> None:
+        """Say which runs failed and which another process held."""
+        for r in self.done.values():
+            if r.status == "failed":
+                self.say(
+                    f"{self.name}: {r.run_id} failed: {r.error} (details in {r.path / ERROR_FILE})"
+                )
+            elif r.status == "busy":
+                self.say(f"{self.name}: {r.run_id} skipped: {r.error}")
+
+    def warn_other_grid(self) -> None:
+        """Say so when ``grid.json`` lists another grid, whose runs our tables leave out."""
+        old = _read_json(self.root / GRID_FILE) or {}
+        if (old.get("runs") or old.get("baselines")) and not _same_grid(
+            old, self.name, self.eval_meta, self.base_overrides
+        ):
+            self.say(
+                f"{self.name}: {self.root / GRID_FILE} listed a grid of another name, "
+                "evaluation or base overrides; its runs are not in this grid's tables"
+            )
+
+    def copy_runs(self, copies: Sequence[tuple[RunSpec, Path]]) -> int:
+        """Lock the run folders of ``copies`` and copy the runs; how many were copied.
+
+        The locks stay held to the end of the call; a folder another process holds is
+        recorded as busy and left alone.
+        """
+        kept = []
+        for spec, source in copies:
+            path = self.root / "runs" / spec.run_id
+            owner = _lock_run(path, self.held)
+            if owner is None:
+                kept.append((spec, source))
+            else:
+                self.done[spec.run_id] = _busy(spec.run_id, spec.name, path, owner)
+        for spec, source in kept:
+            self.done[spec.run_id] = _reuse_run(spec, source, self.root / "runs" / spec.run_id)
+            self.say(
+                f"{self.name}: {spec.run_id} reused from {source} (same config and evaluation)"
+            )
+        return len(kept)
+
+    def summary(self, free: Sequence[_Job], n_locked: int, n_reused: int) -> str:
+        """The progress line before the jobs start: what is complete, to do and busy."""
+        done = self.done
         todo = {j.action for j in free}
-        n_busy = sum(r.status == "busy" for r in done.values()) + len(jobs) - len(free)
-        say(
-            f"{name}: {_count(len(specs), 'run')}, {_count(len(baselines), 'baseline')} "
-            f"in {root}; "
+        n_busy = sum(r.status == "busy" for r in done.values()) + n_locked
+        return (
+            f"{self.name}: {_count(len(self.specs), 'run')}, "
+            f"{_count(len(self.baselines), 'baseline')} in {self.root}; "
             f"{sum(r.status not in ('busy', 'failed') for r in done.values())} complete"
-            + (f" ({len(kept)} reused)" if kept else "")
+            + (f" ({n_reused} reused)" if n_reused else "")
             + f", {len(free)} to do"
             + (f" ({', '.join(sorted(todo))})" if todo else "")
             + (f", {n_busy} running in another process" if n_busy else "")
         )
-
-        if ray is not None and jobs:
-            _run_ray(ray, jobs, ray_cpus, finish)
-        elif workers == 0:
-            for job in jobs:
-                claimed = take(job)
-                if claimed is not None:
-                    finish(_execute(claimed))
-        elif jobs:
-            _run_pool(jobs, workers, take, finish)
-        for r in done.values():
-            if r.status == "failed":
-                say(f"{name}: {r.run_id} failed: {r.error} (details in {r.path / ERROR_FILE})")
-            elif r.status == "busy":
-                say(f"{name}: {r.run_id} skipped: {r.error}")
-    return GridResult(
-        root,
-        tuple(done[s.run_id] for s in specs),
-        tuple(done[b] for b in baselines),
-    )
 
 
 def _same_grid(

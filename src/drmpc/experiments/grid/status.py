@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 if TYPE_CHECKING:
     pass
@@ -120,88 +120,104 @@ def grid_status(
     root = Path(root)
     reuse = _reuse_sources(reuse, root)
     meta = _eval_meta(eval_scenario, eval_episodes, eval_seed)
-    out: list[RunStatus] = []
-    for b in baselines:
-        path = root / "baselines" / b
-        done = _eval_matches(path, meta)
-        sr = (_read_json(path / EVAL_FILE) or {}).get("sr") if done else None
-        out.append(RunStatus(b, "complete" if done else "not started", 0, 0, 0, 0.0, None, sr))
-    raw: list[tuple[RunSpec, str, int, int, float, float | None, bool, str, float]] = []
-    for spec in specs:
-        path = root / "runs" / spec.run_id
-        timing = _read_json(path / TIMING_FILE) or {}
-        seconds = float(timing.get("train_seconds", 0.0))
-        discarded = float(timing.get("discarded_seconds", 0.0))
-        timed_steps = int(timing.get("step", 0))
-        pace = seconds / timed_steps if timed_steps > 0 and seconds > 0 else None
-        settled = timed_steps >= PACE_MIN_FRACTION * spec.steps
-        try:
-            job, _ = _plan_run(spec, root, base_overrides, meta, verbose=False)
-        except ValueError as exc:
-            raw.append(
-                (
-                    spec,
-                    "conflict",
-                    0,
-                    timed_steps,
-                    seconds,
-                    pace,
-                    settled,
-                    _one_line(exc),
-                    discarded,
-                )
-            )
-            continue
-        action = "skipped" if job is None else job.action
-        if action != "skipped" and _is_locked(path):
-            action = "running"
-        error = path / ERROR_FILE
-        detail = error.read_text().splitlines()[0] if error.is_file() else ""
-        if action == "fresh" and reuse:
-            source = find_reusable(spec, reuse, base_overrides, meta)
-            if source is not None:
-                action, detail = "reuse", f"from {source}"
-        note = _read_json(path / REUSED_FILE)
-        if action == "skipped" and note is not None:
-            detail = f"reused from {note.get('source')}"
-        if action in ("skipped", "evaluate", "reuse"):
-            step = spec.steps
-        elif action in ("resume", "running") and (path / CHECKPOINT_FILE).is_file():
-            step = _checkpoint_step(path / CHECKPOINT_FILE)
-        else:
-            step = 0
-        state = {
-            "skipped": "complete",
-            "evaluate": "to evaluate",
-            "resume": "resumable",
-            "fresh": "started" if timed_steps > 0 else "not started",
-            "reuse": "to reuse",
-            "running": "running",
-        }[action]
-        if detail and state not in ("complete", "to reuse", "running"):
-            state = "failed"
-        raw.append((spec, state, step, timed_steps, seconds, pace, settled, detail, discarded))
-    paces = sorted(p for *_, p, ok, _, _ in raw if p is not None and ok)
+    out = [_baseline_status(root / "baselines" / b, b, meta) for b in baselines]
+    found = [_find_run(spec, root, base_overrides, meta, reuse) for spec in specs]
+    paces = sorted(f.pace for f in found if f.pace is not None and f.settled)
     typical = paces[len(paces) // 2] if paces else None
-    for spec, state, step, logged, seconds, pace, settled, detail, discarded in raw:
-        left = spec.steps - step
-        rate = pace if pace is not None and (settled or typical is None) else typical
-        remaining = 0.0 if left <= 0 else (None if rate is None else left * rate)
-        sr = None
-        if state == "complete":
-            sr = (_read_json(root / "runs" / spec.run_id / EVAL_FILE) or {}).get("sr")
-        out.append(
-            RunStatus(
-                spec.run_id,
-                state,
-                step,
-                logged,
-                spec.steps,
-                seconds,
-                remaining,
-                sr,
-                detail,
-                discarded,
-            )
-        )
+    out.extend(_run_status(f, typical, root) for f in found)
     return out
+
+
+class _Found(NamedTuple):
+    """What :func:`grid_status` reads of one run, before the time left is estimated."""
+
+    spec: RunSpec
+    state: str
+    step: int
+    logged_step: int
+    seconds: float
+    pace: float | None  # training seconds per step, from timing.json
+    settled: bool  # timed far enough into its budget for its own pace to count
+    detail: str
+    discarded: float
+
+
+def _baseline_status(path: Path, name: str, meta: Mapping[str, Any]) -> RunStatus:
+    """The status of baseline ``name``: complete (with its success rate) or not started."""
+    done = _eval_matches(path, meta)
+    sr = (_read_json(path / EVAL_FILE) or {}).get("sr") if done else None
+    return RunStatus(name, "complete" if done else "not started", 0, 0, 0, 0.0, None, sr)
+
+
+def _find_run(
+    spec: RunSpec,
+    root: Path,
+    base_overrides: Mapping[str, Any] | None,
+    meta: dict[str, Any],
+    reuse: Sequence[Path],
+) -> _Found:
+    """Read where run ``spec`` stands from its folder (and the ``reuse`` grids)."""
+    path = root / "runs" / spec.run_id
+    timing = _read_json(path / TIMING_FILE) or {}
+    seconds = float(timing.get("train_seconds", 0.0))
+    discarded = float(timing.get("discarded_seconds", 0.0))
+    timed_steps = int(timing.get("step", 0))
+    pace = seconds / timed_steps if timed_steps > 0 and seconds > 0 else None
+    settled = timed_steps >= PACE_MIN_FRACTION * spec.steps
+    try:
+        job, _ = _plan_run(spec, root, base_overrides, meta, verbose=False)
+    except ValueError as exc:
+        detail = _one_line(exc)
+        return _Found(spec, "conflict", 0, timed_steps, seconds, pace, settled, detail, discarded)
+    action = "skipped" if job is None else job.action
+    if action != "skipped" and _is_locked(path):
+        action = "running"
+    error = path / ERROR_FILE
+    detail = error.read_text().splitlines()[0] if error.is_file() else ""
+    if action == "fresh" and reuse:
+        source = find_reusable(spec, reuse, base_overrides, meta)
+        if source is not None:
+            action, detail = "reuse", f"from {source}"
+    note = _read_json(path / REUSED_FILE)
+    if action == "skipped" and note is not None:
+        detail = f"reused from {note.get('source')}"
+    if action in ("skipped", "evaluate", "reuse"):
+        step = spec.steps
+    elif action in ("resume", "running") and (path / CHECKPOINT_FILE).is_file():
+        step = _checkpoint_step(path / CHECKPOINT_FILE)
+    else:
+        step = 0
+    state = {
+        "skipped": "complete",
+        "evaluate": "to evaluate",
+        "resume": "resumable",
+        "fresh": "started" if timed_steps > 0 else "not started",
+        "reuse": "to reuse",
+        "running": "running",
+    }[action]
+    if detail and state not in ("complete", "to reuse", "running"):
+        state = "failed"
+    return _Found(spec, state, step, timed_steps, seconds, pace, settled, detail, discarded)
+
+
+def _run_status(found: _Found, typical: float | None, root: Path) -> RunStatus:
+    """The status of a run, its time left estimated at its own pace or the ``typical`` one."""
+    spec = found.spec
+    left = spec.steps - found.step
+    rate = found.pace if found.pace is not None and (found.settled or typical is None) else typical
+    remaining = 0.0 if left <= 0 else (None if rate is None else left * rate)
+    sr = None
+    if found.state == "complete":
+        sr = (_read_json(root / "runs" / spec.run_id / EVAL_FILE) or {}).get("sr")
+    return RunStatus(
+        spec.run_id,
+        found.state,
+        found.step,
+        found.logged_step,
+        spec.steps,
+        found.seconds,
+        remaining,
+        sr,
+        found.detail,
+        found.discarded,
+    )

@@ -406,48 +406,12 @@ def _write_grid_json(
         old_bases = {b.get("name"): b for b in old.get("baselines", [])} if same else {}
 
         def status(key: str) -> dict[str, Any]:
-            r = results.get(key)
-            if r is not None and r.status == "busy":
-                # The process running it records its status; keep what it wrote.
-                kept = before.get(key, {})
-                theirs = {k: kept[k] for k in ("status", "error") if k in kept}
-                return theirs or {"status": "pending"}
-            if r is None:
-                return {"status": "pending"}
-            kept = before.get(key, {}) or old_bases.get(key, {})
-            if r.status == "skipped" and kept.get("status") not in (None, "pending", "failed"):
-                # Found complete: keep how it was completed, so a re-run changes nothing.
-                return {"status": kept["status"]}
-            out: dict[str, Any] = {"status": r.status}
-            if r.error is not None:
-                out["error"] = r.error
-            return out
+            return _entry_status(results.get(key), before.get(key, {}), old_bases.get(key, {}))
 
-        runs = [
-            {
-                "run_id": s.run_id,
-                "name": s.name,
-                "model": s.model,
-                "seed": s.seed,
-                "steps": s.steps,
-                "overrides": [list(o) for o in s.overrides],
-                "path": f"runs/{s.run_id}",
-                **status(s.run_id),
-            }
-            for s in specs
-        ]
+        runs = [{**_spec_entry(s), **status(s.run_id)} for s in specs]
         bases = [{"name": b, "path": f"baselines/{b}", **status(b)} for b in baselines]
         if same:
-            ids = {r["run_id"] for r in runs}
-            runs = [r for r in old.get("runs", []) if r.get("run_id") not in ids] + runs
-            names = set(baselines)
-            bases = [b for b in old.get("baselines", []) if b.get("name") not in names] + bases
-            order = {n: i for i, n in enumerate((*TABLE1_MODELS, *TABLE2_ROWS))}
-            if all(r.get("name") in order for r in runs):
-                # Seed-major and in the paper's row order, however the parts were run.
-                runs.sort(key=lambda r: (r.get("seed", 0), order[r["name"]]))
-            b_order = {n: i for i, n in enumerate(TABLE1_BASELINES)}
-            bases.sort(key=lambda b: b_order.get(str(b.get("name")), len(b_order)))
+            runs, bases = _merge_entries(old, runs, bases, baselines)
         new = {
             "name": name,
             "runs": runs,
@@ -465,3 +429,60 @@ def _write_grid_json(
         atomic_write_json(
             root / GRID_FILE, {**new, "updated": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
         )
+
+
+def _spec_entry(spec: RunSpec) -> dict[str, Any]:
+    """What ``grid.json`` lists of run ``spec``, less its status."""
+    return {
+        "run_id": spec.run_id,
+        "name": spec.name,
+        "model": spec.model,
+        "seed": spec.seed,
+        "steps": spec.steps,
+        "overrides": [list(o) for o in spec.overrides],
+        "path": f"runs/{spec.run_id}",
+    }
+
+
+def _entry_status(
+    r: RunResult | None, old_run: Mapping[str, Any], old_base: Mapping[str, Any]
+) -> dict[str, Any]:
+    """The ``status`` (and ``error``) that ``grid.json`` records for a run or baseline.
+
+    ``r`` is this call's result, if any; ``old_run`` and ``old_base`` are the entries of the
+    same name in the ``grid.json`` of the same grid found there (empty when none).
+    """
+    if r is not None and r.status == "busy":
+        # The process running it records its status; keep what it wrote.
+        theirs = {k: old_run[k] for k in ("status", "error") if k in old_run}
+        return theirs or {"status": "pending"}
+    if r is None:
+        return {"status": "pending"}
+    kept = old_run or old_base
+    if r.status == "skipped" and kept.get("status") not in (None, "pending", "failed"):
+        # Found complete: keep how it was completed, so a re-run changes nothing.
+        return {"status": kept["status"]}
+    out: dict[str, Any] = {"status": r.status}
+    if r.error is not None:
+        out["error"] = r.error
+    return out
+
+
+def _merge_entries(
+    old: Mapping[str, Any],
+    runs: list[dict[str, Any]],
+    bases: list[dict[str, Any]],
+    baselines: Sequence[str],
+) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    """This call's runs and baselines, after those that only an ``old`` grid.json lists."""
+    ids = {r["run_id"] for r in runs}
+    runs = [r for r in old.get("runs", []) if r.get("run_id") not in ids] + runs
+    names = set(baselines)
+    bases = [b for b in old.get("baselines", []) if b.get("name") not in names] + bases
+    order = {n: i for i, n in enumerate((*TABLE1_MODELS, *TABLE2_ROWS))}
+    if all(r.get("name") in order for r in runs):
+        # Seed-major and in the paper's row order, however the parts were run.
+        runs.sort(key=lambda r: (r.get("seed", 0), order[r["name"]]))
+    b_order = {n: i for i, n in enumerate(TABLE1_BASELINES)}
+    bases.sort(key=lambda b: b_order.get(str(b.get("name")), len(b_order)))
+    return runs, bases

@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
-    pass
+    from drmpc.rl.trainer import Trainer
 from drmpc.experiments.grid.spec import (
     CHECKPOINT_FILE,
     ERROR_FILE,
@@ -83,12 +83,8 @@ def _one_line(exc: BaseException) -> str:
 
 
 def _execute_unchecked(job: _Job) -> RunResult:
-    from drmpc.core.config_io import from_dict
-    from drmpc.core.files import atomic_write_json
-    from drmpc.rl.trainer import ExperimentConfig, Trainer
-
+    """Train ``job`` if it is fresh or resumed, then evaluate it; raises what goes wrong."""
     (job.path / ERROR_FILE).unlink(missing_ok=True)
-    timing_path = job.path / TIMING_FILE
     train_s: float | None = None
     status = {"fresh": "trained", "resume": "resumed"}.get(job.action, "evaluated")
     if job.action == "baseline":
@@ -97,60 +93,98 @@ def _execute_unchecked(job: _Job) -> RunResult:
     else:
         policy = str(job.path / "final.pt")
     if job.action in ("fresh", "resume"):
-        old = _read_json(timing_path) or {}
-        discarded = float(old.get("discarded_seconds", 0.0))
-        if job.action == "fresh":
-            assert job.config is not None
-            trainer = Trainer(from_dict(ExperimentConfig, job.config), job.path, progress=False)
-            # Time spent on a start whose checkpoint never came (killed before the first
-            # one, or lost with a checkout that kept only committed files) is compute the
-            # table still cost; it is kept apart so the run's own time stays its own.
-            discarded += float(old.get("train_seconds", 0.0))
-            prior, sessions, starts = 0.0, 0, []
-        else:
-            trainer = Trainer(ExperimentConfig(), job.path, resume=True, progress=False)
-            prior, sessions = float(old.get("train_seconds", 0.0)), int(old.get("sessions", 0))
-            starts = list(old.get("starts", []))
-        extra: dict[str, Any] = {"discarded_seconds": discarded} if discarded > 0 else {}
-        t = trainer.cfg.train
-        _say(job, f"{job.action} at step {trainer.start_step} of {t.steps}")
-        start: dict[str, Any] = {"from_step": trainer.start_step, "machine": trainer.machine}
-        if trainer.machine_changes:
-            start["machine_changes"] = trainer.machine_changes
+        train_s = _train(job)
+    return _evaluate_job(job, policy, status, train_s)
+
+
+@dataclass(frozen=True)
+class _Timing:
+    """What ``timing.json`` keeps of a run's earlier starts, and this start's beginning."""
+
+    prior: float  # training seconds of the earlier starts continued by this one
+    sessions: int
+    starts: list[dict[str, Any]]
+    extra: dict[str, Any]  # discarded_seconds, when any
+    start: dict[str, Any]  # this start: from_step, machine (and machine_changes)
+
+    def record(self, step: int, elapsed: float) -> dict[str, Any]:
+        """``timing.json`` once this start has reached ``step`` after ``elapsed`` seconds."""
+        # One entry per start, so a run that spans machines shows where each part ran.
+        this = {**self.start, "to_step": step, "seconds": elapsed}
+        return {
+            "train_seconds": self.prior + elapsed,
+            "sessions": self.sessions + 1,
+            "step": step,
+            **self.extra,
+            "starts": [*self.starts, this],
+        }
+
+
+def _train(job: _Job) -> float:
+    """Train a fresh or resumed job, keeping ``timing.json`` current; its wall time."""
+    from drmpc.core.files import atomic_write_json
+
+    timing_path = job.path / TIMING_FILE
+    trainer, timing = _start_training(job)
+    t = trainer.cfg.train
+    t0 = time.perf_counter()
+    report_every = max(t.checkpoint_every, t.log_every)
+
+    def on_step(step: int, m: dict[str, float]) -> None:
+        # Written every log record, so the wall time of a killed session still counts.
+        atomic_write_json(timing_path, timing.record(step, time.perf_counter() - t0))
+        if step % report_every < t.log_every or step == t.steps:
             _say(
                 job,
-                "checkpoint written on another machine or software "
-                f"({'; '.join(trainer.machine_changes)}): not bit-identical to an "
-                "uninterrupted run from here",
+                f"step {step}/{t.steps}, reward {m.get('rollout/reward_sum', 0.0):.0f}, "
+                f"{m.get('time/steps_per_second', 0.0):.1f} steps/s",
             )
 
-        def timing_record(step: int, elapsed: float) -> dict[str, Any]:
-            # One entry per start, so a run that spans machines shows where each part ran.
-            this = {**start, "to_step": step, "seconds": elapsed}
-            return {
-                "train_seconds": prior + elapsed,
-                "sessions": sessions + 1,
-                "step": step,
-                **extra,
-                "starts": [*starts, this],
-            }
+    trainer.run(on_step=on_step)
+    train_s = time.perf_counter() - t0
+    atomic_write_json(timing_path, timing.record(t.steps, train_s))
+    return train_s
 
-        t0 = time.perf_counter()
-        report_every = max(t.checkpoint_every, t.log_every)
 
-        def on_step(step: int, m: dict[str, float]) -> None:
-            # Written every log record, so the wall time of a killed session still counts.
-            atomic_write_json(timing_path, timing_record(step, time.perf_counter() - t0))
-            if step % report_every < t.log_every or step == t.steps:
-                _say(
-                    job,
-                    f"step {step}/{t.steps}, reward {m.get('rollout/reward_sum', 0.0):.0f}, "
-                    f"{m.get('time/steps_per_second', 0.0):.1f} steps/s",
-                )
+def _start_training(job: _Job) -> tuple[Trainer, _Timing]:
+    """The trainer of a fresh or resumed job, and its timing so far (from ``timing.json``)."""
+    from drmpc.core.config_io import from_dict
+    from drmpc.rl.trainer import ExperimentConfig, Trainer
 
-        trainer.run(on_step=on_step)
-        train_s = time.perf_counter() - t0
-        atomic_write_json(timing_path, timing_record(t.steps, train_s))
+    old = _read_json(job.path / TIMING_FILE) or {}
+    discarded = float(old.get("discarded_seconds", 0.0))
+    starts: list[dict[str, Any]]
+    if job.action == "fresh":
+        assert job.config is not None
+        trainer = Trainer(from_dict(ExperimentConfig, job.config), job.path, progress=False)
+        # Time spent on a start whose checkpoint never came (killed before the first
+        # one, or lost with a checkout that kept only committed files) is compute the
+        # table still cost; it is kept apart so the run's own time stays its own.
+        discarded += float(old.get("train_seconds", 0.0))
+        prior, sessions, starts = 0.0, 0, []
+    else:
+        trainer = Trainer(ExperimentConfig(), job.path, resume=True, progress=False)
+        prior, sessions = float(old.get("train_seconds", 0.0)), int(old.get("sessions", 0))
+        starts = list(old.get("starts", []))
+    extra: dict[str, Any] = {"discarded_seconds": discarded} if discarded > 0 else {}
+    _say(job, f"{job.action} at step {trainer.start_step} of {trainer.cfg.train.steps}")
+    start: dict[str, Any] = {"from_step": trainer.start_step, "machine": trainer.machine}
+    if trainer.machine_changes:
+        start["machine_changes"] = trainer.machine_changes
+        _say(
+            job,
+            "checkpoint written on another machine or software "
+            f"({'; '.join(trainer.machine_changes)}): not bit-identical to an "
+            "uninterrupted run from here",
+        )
+    return trainer, _Timing(prior, sessions, starts, extra, start)
+
+
+def _evaluate_job(job: _Job, policy: str, status: str, train_s: float | None) -> RunResult:
+    """Evaluate ``policy`` for ``job``, write ``eval.json`` (and the time) and say the scores."""
+    from drmpc.core.files import atomic_write_json
+
+    timing_path = job.path / TIMING_FILE
     t0 = time.perf_counter()
     summary = _evaluate(policy, job.eval_env, job.eval_meta)
     eval_s = time.perf_counter() - t0

@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from drmpc.eval.curves import EARLY_SPANS
-from drmpc.experiments.grid import EVAL_FILE, GRID_FILE, REUSED_FILE, TIMING_FILE
+from drmpc.experiments.grid import EVAL_FILE, GRID_FILE
 from drmpc.experiments.table_format import (
     CVMM_LEGEND,
     INTERVAL_NOTE,
@@ -42,6 +42,10 @@ from drmpc.experiments.table_format import (
     format_duration,
     metric_bounds,
 )
+from drmpc.experiments.wall_time import _wall_time, _WallTime
+from drmpc.experiments.wall_time import reused_source as reused_source
+from drmpc.experiments.wall_time import run_discarded_seconds as run_discarded_seconds
+from drmpc.experiments.wall_time import run_train_seconds as run_train_seconds
 
 COLUMNS = (
     ("sr", "SR ↑"),
@@ -147,46 +151,6 @@ def load_grid(root: str | Path) -> dict[str, Any]:
         raise FileNotFoundError(f"{root} holds no grid ({GRID_FILE} missing)")
     data: dict[str, Any] = json.loads(path.read_text())
     return data
-
-
-def run_train_seconds(run_dir: str | Path) -> float | None:
-    """A run's training wall time: ``timing.json``, else estimated from ``metrics.jsonl``.
-
-    The estimate (last record's step over its steps per second) is exact for a run trained
-    in one session; a resumed run's rate only covers its last session.
-    """
-    run = Path(run_dir)
-    try:
-        return float(json.loads((run / TIMING_FILE).read_text())["train_seconds"])
-    except (OSError, ValueError, KeyError, TypeError):
-        pass
-    try:
-        lines = (run / "metrics.jsonl").read_text().splitlines()
-        last = json.loads(next(line for line in reversed(lines) if line.strip()))
-        return float(last["step"]) / float(last["time/steps_per_second"])
-    except (OSError, ValueError, KeyError, StopIteration, ZeroDivisionError):
-        return None
-
-
-def run_discarded_seconds(run_dir: str | Path) -> float:
-    """Training time a run spent on starts it had to redo from scratch (``timing.json``).
-
-    A start that was killed before its first checkpoint, or whose checkpoint was lost, is
-    restarted fresh; the grid keeps its time as ``discarded_seconds`` (0 when none).
-    """
-    try:
-        return float(json.loads((Path(run_dir) / TIMING_FILE).read_text())["discarded_seconds"])
-    except (OSError, ValueError, KeyError, TypeError):
-        return 0.0
-
-
-def reused_source(run_dir: str | Path) -> str | None:
-    """The run folder a run was copied from (its ``reused.json``), ``None`` if trained here."""
-    try:
-        note = json.loads((Path(run_dir) / REUSED_FILE).read_text())
-    except (OSError, ValueError):
-        return None
-    return str(note.get("source")) if isinstance(note, dict) else None
 
 
 def collect_rows(root: str | Path) -> list[TableRow]:
@@ -503,45 +467,9 @@ def write_tables(root: str | Path, name: str | None = None) -> TableFiles:
     grid = load_grid(root)
     name = name or str(grid.get("name") or "grid")
     rows = collect_rows(root)
-    copied = {d: src for r in rows for d in r.run_dirs if (src := reused_source(d)) is not None}
-    copied_seconds = sum(run_train_seconds(d) or 0.0 for d in copied)
-    total = sum(r.train_seconds for r in rows) - copied_seconds
-    n_runs = sum(r.runs for r in rows if r.run_dirs) - len(copied)
-    discarded = sum(run_discarded_seconds(d) for r in rows for d in r.run_dirs if d not in copied)
-    ev = grid.get("evaluation", {})
-    steps = sorted({int(r["steps"]) for r in grid.get("runs", [])})
-    notes = [
-        "",
-        LEGEND,
-        "",
-        INTERVAL_NOTE,
-        f"Runs of {', '.join(f'{s:,}' for s in steps) or '-'} steps, each evaluated on the same "
-        f"{ev.get('episodes', '?')} episode{'' if ev.get('episodes') == 1 else 's'} of "
-        f"`{ev.get('scenario', '?')}` "
-        f"(evaluation seed {ev.get('seed', '?')}).",
-        f"Training wall time: {format_duration(total)} summed over {n_runs} complete runs"
-        + (
-            f", not counting {len(copied)} copied from other grids "
-            f"({format_duration(copied_seconds)} of training there): "
-            + ", ".join(f"{d.name} from {src}" for d, src in copied.items())
-            if copied
-            else ""
-        )
-        + (
-            f"; another {format_duration(discarded)} went to starts redone from scratch "
-            "(killed before their first checkpoint, or their checkpoint lost)"
-            if discarded > 0
-            else ""
-        )
-        + ".",
-    ]
+    wall = _wall_time(rows)
+    notes = _notes(grid, rows, wall)
     shown = [r for r in rows if r.runs > 0]
-    partial = [f"{r.label} ({r.runs}/{r.expected})" for r in shown if r.runs < r.expected]
-    if partial:
-        notes.append(f"Rows with fewer seeds than the grid's (done/planned): {', '.join(partial)}.")
-    empty = [r.label for r in rows if r.runs == 0]
-    if empty:
-        notes.append(f"Not shown, no complete run yet: {', '.join(empty)}.")
     text = format_markdown(shown, TITLES.get(name)) + "\n".join(notes) + "\n"
     returns = training_returns(shown)
     if returns:
@@ -552,28 +480,77 @@ def write_tables(root: str | Path, name: str | None = None) -> TableFiles:
     md, csv_path, js = root / f"{name}.md", root / f"{name}.csv", root / f"{name}.json"
     atomic_write_text(md, text)
     atomic_write_text(csv_path, format_csv(shown))
-    atomic_write_json(
-        js,
-        {
-            "name": name,
-            "train_seconds": total,
-            "discarded_seconds": discarded,
-            "reused": {str(d.relative_to(root)): src for d, src in copied.items()},
-            "rows": [
-                {
-                    "name": r.name,
-                    "label": r.label,
-                    "runs": r.runs,
-                    "expected": r.expected,
-                    "train_seconds": r.train_seconds,
-                    "run_dirs": [str(d.relative_to(root)) for d in r.run_dirs],
-                    "summary": r.summary,
-                    "training_return": returns.get(r.name),
-                    "cvmm_check": checks.get(r.name),
-                }
-                for r in rows
-            ],
-        },
-    )
+    atomic_write_json(js, _tables_json(name, root, rows, wall, returns, checks))
     curves = plot_curves(rows, root / f"{name}_curves.png")
-    return TableFiles(md, csv_path, js, curves, text, total)
+    return TableFiles(md, csv_path, js, curves, text, wall.total)
+
+
+def _notes(grid: dict[str, Any], rows: Sequence[TableRow], wall: _WallTime) -> list[str]:
+    """The lines under the table: legend, evaluation, wall time and the rows short of runs."""
+    ev = grid.get("evaluation", {})
+    steps = sorted({int(r["steps"]) for r in grid.get("runs", [])})
+    copied = wall.copied
+    notes = [
+        "",
+        LEGEND,
+        "",
+        INTERVAL_NOTE,
+        f"Runs of {', '.join(f'{s:,}' for s in steps) or '-'} steps, each evaluated on the same "
+        f"{ev.get('episodes', '?')} episode{'' if ev.get('episodes') == 1 else 's'} of "
+        f"`{ev.get('scenario', '?')}` "
+        f"(evaluation seed {ev.get('seed', '?')}).",
+        f"Training wall time: {format_duration(wall.total)} summed over {wall.n_runs} complete "
+        "runs"
+        + (
+            f", not counting {len(copied)} copied from other grids "
+            f"({format_duration(wall.copied_seconds)} of training there): "
+            + ", ".join(f"{d.name} from {src}" for d, src in copied.items())
+            if copied
+            else ""
+        )
+        + (
+            f"; another {format_duration(wall.discarded)} went to starts redone from scratch "
+            "(killed before their first checkpoint, or their checkpoint lost)"
+            if wall.discarded > 0
+            else ""
+        )
+        + ".",
+    ]
+    partial = [f"{r.label} ({r.runs}/{r.expected})" for r in rows if 0 < r.runs < r.expected]
+    if partial:
+        notes.append(f"Rows with fewer seeds than the grid's (done/planned): {', '.join(partial)}.")
+    empty = [r.label for r in rows if r.runs == 0]
+    if empty:
+        notes.append(f"Not shown, no complete run yet: {', '.join(empty)}.")
+    return notes
+
+
+def _tables_json(
+    name: str,
+    root: Path,
+    rows: Sequence[TableRow],
+    wall: _WallTime,
+    returns: dict[str, dict[str, Any]],
+    checks: dict[str, dict[str, Any]],
+) -> dict[str, Any]:
+    """The content of ``<name>.json``: every row's aggregates, with the wall times."""
+    return {
+        "name": name,
+        "train_seconds": wall.total,
+        "discarded_seconds": wall.discarded,
+        "reused": {str(d.relative_to(root)): src for d, src in wall.copied.items()},
+        "rows": [
+            {
+                "name": r.name,
+                "label": r.label,
+                "runs": r.runs,
+                "expected": r.expected,
+                "train_seconds": r.train_seconds,
+                "run_dirs": [str(d.relative_to(root)) for d in r.run_dirs],
+                "summary": r.summary,
+                "training_return": returns.get(r.name),
+                "cvmm_check": checks.get(r.name),
+            }
+            for r in rows
+        ],
+    }

@@ -232,6 +232,13 @@ def add_parsers(sub: Any, with_config_options: bool = True, show_all: bool = Fal
             (``--train.episode_ends continue``), applied to every run of the grid.
         show_all: list those options in ``--help`` (``drmpc experiment --help-all``).
     """
+    _add_experiment_parser(sub, with_config_options, show_all)
+    _add_screen_parser(sub)
+    _add_plot_parser(sub)
+
+
+def _add_experiment_parser(sub: Any, with_config_options: bool, show_all: bool) -> None:
+    """Add ``experiment`` (a paper table's grid, or the stress evaluation) to ``sub``."""
     ex = sub.add_parser(
         "experiment",
         help="train and evaluate the grid of a paper table (models x seeds), then tabulate",
@@ -251,6 +258,22 @@ def add_parsers(sub: Any, with_config_options: bool = True, show_all: bool = Fal
         help="which table: table1, table2, mixture (DR-MPC w/ OOD trained on a mixture of "
         "crowd models) or stress (policies on the stress scenarios, no training)",
     )
+    _add_grid_arguments(ex)
+    _add_ray_and_reuse_arguments(ex)
+    _add_stress_arguments(ex)
+    ex.add_argument(
+        "--status",
+        action="store_true",
+        help="train nothing: print each run's state (complete, resumable at step N, ...), "
+        "the training time spent and an estimate of the time left, and exit",
+    )
+    if with_config_options:
+        add_experiment_options(ex, show_all)
+    ex.set_defaults(func=cmd_experiment)
+
+
+def _add_grid_arguments(ex: argparse.ArgumentParser) -> None:
+    """Add ``experiment``'s options of what a grid holds: seeds, steps, rows, episodes, folder."""
     ex.add_argument("--seeds", type=int, default=3, help="training seeds per row (default 3)")
     ex.add_argument("--steps", type=int, default=37_500, help="data steps per run (paper: 37,500)")
     ex.add_argument(
@@ -281,6 +304,10 @@ def add_parsers(sub: Any, with_config_options: bool = True, show_all: bool = Fal
         metavar="SEEDS",
         help="train exactly these seeds, comma-separated (e.g. 0,2), instead of 0..--seeds-1",
     )
+
+
+def _add_ray_and_reuse_arguments(ex: argparse.ArgumentParser) -> None:
+    """Add ``experiment``'s options of where runs come from: a Ray cluster, another grid."""
     ex.add_argument(
         "--ray",
         default=None,
@@ -305,6 +332,10 @@ def add_parsers(sub: Any, with_config_options: bool = True, show_all: bool = Fal
         "training it, e.g. --reuse results/table1 for table2's base row (Table I's "
         "DR-MPC w/ OOD); repeatable",
     )
+
+
+def _add_stress_arguments(ex: argparse.ArgumentParser) -> None:
+    """Add ``experiment stress``'s options: the policies and scenarios it evaluates."""
     ex.add_argument(
         "--policies",
         default=None,
@@ -320,16 +351,10 @@ def add_parsers(sub: Any, with_config_options: bool = True, show_all: bool = Fal
         metavar="SCENARIO,...",
         help="stress only: scenarios, comma-separated (default paper and every stress-* scenario)",
     )
-    ex.add_argument(
-        "--status",
-        action="store_true",
-        help="train nothing: print each run's state (complete, resumable at step N, ...), "
-        "the training time spent and an estimate of the time left, and exit",
-    )
-    if with_config_options:
-        add_experiment_options(ex, show_all)
-    ex.set_defaults(func=cmd_experiment)
 
+
+def _add_screen_parser(sub: Any) -> None:
+    """Add ``screen`` (short runs of config variants, paired against fixed policies)."""
     sc = sub.add_parser(
         "screen",
         help="short runs of config variants side by side, paired against fixed policies",
@@ -356,6 +381,9 @@ def add_parsers(sub: Any, with_config_options: bool = True, show_all: bool = Fal
     sc.add_argument("--out", required=True, help="screen folder")
     sc.set_defaults(func=cmd_screen)
 
+
+def _add_plot_parser(sub: Any) -> None:
+    """Add ``plot`` (training curves of run folders as a PNG)."""
     pl = sub.add_parser("plot", help="training curves of run folders as a PNG")
     pl.add_argument("runs", nargs="+", help="run folders written by drmpc train")
     pl.add_argument("--out", default="training_curves.png", help="PNG file to write")

@@ -144,58 +144,84 @@ def run_episode(
     obs, _ = env.reset(seed=seed, options={"leg": leg})
     policy.reset()
     path_length = env.episode_path_length
-    if on_frame is not None:
-        frame = env.render()
-        if frame is not None:
-            on_frame(frame)
-    total_dev = total_dist = total_reward = 0.0
-    min_d = min_ttc = float("inf")
-    collision = False
+    _send_frame(env, on_frame)
+    tally = _EpisodeTally(env)
     info: dict[str, Any] = {}
-    poses = [env.pose]
-    speeds: list[float] = []
-    terms = dict.fromkeys(REWARD_TERMS, 0.0)
-    rewards: list[float] = []
-    departures = {band: [0, 0] for band in DISTANCE_BANDS}
-    contact = env.config.robot.radius + env.config.crowd.radius
     while True:
         action = policy.act(obs, env)
-        min_ttc = min(min_ttc, time_to_collision(env, contact))
+        tally.min_ttc = min(tally.min_ttc, time_to_collision(env, tally.contact))
         prev = obs
         obs, reward, terminated, truncated, info = env.step(action)
         if on_step is not None:
             on_step(prev, float(reward), obs, bool(terminated), bool(truncated), info)
-        poses.append(env.pose)
-        speeds.append(float(info["executed_action"][0]))
-        total_reward += reward
-        rewards.append(float(reward))
-        tally = departures[distance_band(float(info["min_human_distance"]))]
+        tally.add(env.pose, prev, reward, info)
+        _send_frame(env, on_frame)
+        if terminated or truncated:
+            break
+    return _episode_record(env, seed, leg, path_length, info, tally, discount)
+
+
+def _send_frame(env: PathCrowdEnv, on_frame: Callable[[np.ndarray], None] | None) -> None:
+    """Hand ``env``'s rendered frame to ``on_frame`` (rendering only when there is one)."""
+    if on_frame is not None:
+        frame = env.render()
+        if frame is not None:
+            on_frame(frame)
+
+
+class _EpisodeTally:
+    """What :func:`run_episode` accumulates step by step, from the state after the reset."""
+
+    def __init__(self, env: PathCrowdEnv) -> None:
+        self.total_dev = self.total_dist = self.total_reward = 0.0
+        self.min_d = self.min_ttc = float("inf")
+        self.collision = False
+        self.poses = [env.pose]
+        self.speeds: list[float] = []
+        self.terms = dict.fromkeys(REWARD_TERMS, 0.0)
+        self.rewards: list[float] = []
+        self.departures = {band: [0, 0] for band in DISTANCE_BANDS}
+        self.contact = env.config.robot.radius + env.config.crowd.radius
+
+    def add(self, pose: Any, prev: Observation, reward: Any, info: dict[str, Any]) -> None:
+        """Count one step: the pose reached, from observation ``prev``, with its reward and info."""
+        self.poses.append(pose)
+        self.speeds.append(float(info["executed_action"][0]))
+        self.total_reward += reward
+        self.rewards.append(float(reward))
+        tally = self.departures[distance_band(float(info["min_human_distance"]))]
         tally[1] += 1
         a_mpc = np.asarray(prev["mpc_actions"][0], dtype=np.float64)
         tally[0] += int(
             np.abs(np.asarray(info["executed_action"]) - a_mpc).max() > DEPART_TOLERANCE
         )
-        for k in terms:
-            terms[k] += float(info[f"reward/{k}"])
-        total_dev += info["deviation"]
-        total_dist += -info["reward/disturbance"]
-        min_d = min(min_d, info["min_human_distance"])
-        collision |= bool(info["collision_human"] or info["collision_corridor"])
-        if on_frame is not None:
-            frame = env.render()
-            if frame is not None:
-                on_frame(frame)
-        if terminated or truncated:
-            break
+        for k in self.terms:
+            self.terms[k] += float(info[f"reward/{k}"])
+        self.total_dev += info["deviation"]
+        self.total_dist += -info["reward/disturbance"]
+        self.min_d = min(self.min_d, info["min_human_distance"])
+        self.collision |= bool(info["collision_human"] or info["collision_corridor"])
+
+
+def _episode_record(
+    env: PathCrowdEnv,
+    seed: int,
+    leg: int,
+    path_length: float,
+    info: dict[str, Any],
+    tally: _EpisodeTally,
+    discount: float,
+) -> EpisodeRecord:
+    """The record of an episode that ended with ``info``, from its ``tally``."""
     steps = int(info["episode_steps"])
     dt = env.config.robot.dt
     time = steps * dt
     outcome = str(info["outcome"])
-    cause = raise_cause(env, speeds[-1]) if outcome == "safety_human" else None
-    p = np.array(poses)
+    cause = raise_cause(env, tally.speeds[-1]) if outcome == "safety_human" else None
+    p = np.array(tally.poses)
     travelled = float(np.hypot(*np.diff(p[:, :2], axis=0).T).sum())
     turning = float(np.abs((np.diff(p[:, 2]) + np.pi) % (2 * np.pi) - np.pi).sum())
-    v = np.array(speeds)
+    v = np.array(tally.speeds)
     jerk = float(np.abs(np.diff(v, n=2)).mean() / dt**2) if v.size > 2 else 0.0
     return EpisodeRecord(
         scenario=env.spec_scenario.name,
@@ -206,19 +232,19 @@ def run_episode(
         time=time,
         path_length=path_length,
         nnt=time / path_length if outcome == "success" else None,
-        deviation=total_dev / max(steps, 1),
-        disturbance=total_dist,
-        reward=total_reward,
-        min_human_distance=min_d,
-        collision=collision,
-        min_time_to_collision=min_ttc,
+        deviation=tally.total_dev / max(steps, 1),
+        disturbance=tally.total_dist,
+        reward=tally.total_reward,
+        min_human_distance=tally.min_d,
+        collision=tally.collision,
+        min_time_to_collision=tally.min_ttc,
         distance_travelled=travelled,
         path_irregularity=turning / travelled if travelled > 1e-6 else 0.0,
         jerk=jerk,
-        reward_terms=terms,
+        reward_terms=tally.terms,
         human_raise=cause,
-        raise_incentive=raise_incentive(rewards, raise_penalties(env), discount),
-        departures=departures,
+        raise_incentive=raise_incentive(tally.rewards, raise_penalties(env), discount),
+        departures=tally.departures,
     )
 
 

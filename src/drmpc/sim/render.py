@@ -276,6 +276,29 @@ def render_frame(
     if width < 1 or height < 1:
         raise ValueError(f"size must be positive, got {size}")
     nodes = np.asarray(frame.path_nodes, dtype=np.float64).reshape(-1, 2)
+    bounds = _frame_bounds(frame, nodes, view_bounds)
+    ss = _SUPERSAMPLE
+    W, H = width * ss, height * ss
+    view = _View(bounds, W, H)
+    img = _static_layer(nodes, frame.corridor_half_width, bounds, W, H)
+    active, static = _human_flags(frame)
+    img = _draw_trails(img, view, (W, H), frame, active, static, ss)
+    draw = ImageDraw.Draw(img)
+    _draw_humans(draw, view, frame, active, static, ss)
+    _draw_robot(draw, view, frame, ss)
+    _draw_captions(img, frame, ss)
+    if frame.legend:
+        _draw_legend(img, ss)
+    small = img.resize((width, height), Image.Resampling.LANCZOS) if ss > 1 else img
+    return np.asarray(small, dtype=np.uint8)
+
+
+def _frame_bounds(
+    frame: RenderFrame,
+    nodes: FloatArray,
+    view_bounds: tuple[float, float, float, float] | None,
+) -> tuple[float, float, float, float]:
+    """``view_bounds`` as floats; by default the path's fit, or 10 m around a path-less robot."""
     if view_bounds is None:
         if len(nodes):
             view_bounds = fit_view_bounds(nodes, frame.corridor_half_width)
@@ -283,15 +306,11 @@ def render_frame(
             x, y = frame.robot_pose[0], frame.robot_pose[1]
             view_bounds = (x - 5.0, y - 5.0, x + 5.0, y + 5.0)
     xmin, ymin, xmax, ymax = (float(v) for v in view_bounds)
-    view_bounds = (xmin, ymin, xmax, ymax)
-    ss = _SUPERSAMPLE
-    W, H = width * ss, height * ss
-    view = _View(view_bounds, W, H)
-    img = _static_layer(nodes, frame.corridor_half_width, view_bounds, W, H)
+    return (xmin, ymin, xmax, ymax)
 
-    # Trails and captions are translucent, so they go on an overlay composited at the end.
-    overlay = Image.new("RGBA", (W, H), (0, 0, 0, 0))
-    odraw = ImageDraw.Draw(overlay)
+
+def _human_flags(frame: RenderFrame) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+    """Which humans are active (drawn) and which static, one flag each (defaults: all, none)."""
     n_humans = len(frame.human_positions)
     active = (
         np.ones(n_humans, dtype=bool)
@@ -303,22 +322,51 @@ def render_frame(
         if frame.human_static is None
         else np.asarray(frame.human_static, dtype=bool)
     )
+    return active, static
+
+
+def _draw_trails(
+    img: Image.Image,
+    view: _View,
+    size: tuple[int, int],
+    frame: RenderFrame,
+    active: NDArray[np.bool_],
+    static: NDArray[np.bool_],
+    ss: int,
+) -> Image.Image:
+    """``img`` (RGB, ``size`` pixels) with the active humans' and the robot's trails over it."""
+    # Trails and captions are translucent, so they go on an overlay composited at the end.
+    overlay = Image.new("RGBA", size, (0, 0, 0, 0))
+    odraw = ImageDraw.Draw(overlay)
+    n_humans = len(frame.human_positions)
     for i, trail in enumerate(frame.human_trails):
         if i < n_humans and not active[i]:
             continue
         colour = STATIC_HUMAN_COLOUR if i < n_humans and static[i] else HUMAN_COLOUR
         _draw_trail(odraw, view, np.asarray(trail, dtype=np.float64), colour, 2 * ss)
     _draw_trail(odraw, view, np.asarray(frame.robot_trail, dtype=np.float64), ROBOT_COLOUR, 3 * ss)
-    img = Image.alpha_composite(img.convert("RGBA"), overlay).convert("RGB")
+    return Image.alpha_composite(img.convert("RGBA"), overlay).convert("RGB")
 
-    draw = ImageDraw.Draw(img)
+
+def _draw_humans(
+    draw: ImageDraw.ImageDraw,
+    view: _View,
+    frame: RenderFrame,
+    active: NDArray[np.bool_],
+    static: NDArray[np.bool_],
+    ss: int,
+) -> None:
+    """Draw each active human as a disc, static ones in their own colour."""
     hr = view.length(frame.human_radius)
-    for i, p in enumerate(view.px(frame.human_positions) if n_humans else []):
+    for i, p in enumerate(view.px(frame.human_positions) if len(frame.human_positions) else []):
         if not active[i]:
             continue
         colour = STATIC_HUMAN_COLOUR if static[i] else HUMAN_COLOUR
         _disc(draw, p, hr, colour, _darker(colour), ss)
 
+
+def _draw_robot(draw: ImageDraw.ImageDraw, view: _View, frame: RenderFrame, ss: int) -> None:
+    """Draw the robot: a disc, a heading line and, with a marker, a coloured ring."""
     rx, ry, rth = (float(v) for v in frame.robot_pose)
     rc = view.px((rx, ry))[0]
     rr = view.length(frame.robot_radius)
@@ -338,11 +386,6 @@ def render_frame(
             outline=ring,
             width=3 * ss,
         )
-    _draw_captions(img, frame, ss)
-    if frame.legend:
-        _draw_legend(img, ss)
-    small = img.resize((width, height), Image.Resampling.LANCZOS) if ss > 1 else img
-    return np.asarray(small, dtype=np.uint8)
 
 
 def _draw_captions(img: Image.Image, frame: RenderFrame, ss: int) -> None:

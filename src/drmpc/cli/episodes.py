@@ -6,7 +6,7 @@ import argparse
 import json
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -20,6 +20,9 @@ from drmpc.cli.common import (
     eprint,
 )
 from drmpc.core.files import dumps_json
+
+if TYPE_CHECKING:
+    from drmpc.eval.runner import EpisodeRecord
 
 OUTCOME_HOLD_S = 1.5
 """Seconds a video holds each episode's last frame, so its outcome can be read."""
@@ -85,10 +88,38 @@ def run_policy(
     tanh_beta: float | None = None,
 ) -> dict[str, Any]:
     """Run ``policy_name`` on seeded episodes of ``scenarios`` and summarise outcomes."""
-    from drmpc.env.crowd_env import PathCrowdEnv
-    from drmpc.eval.policies import make_policy
-    from drmpc.eval.runner import EpisodeRecord, run_episodes, summarise_by_scenario
+    from drmpc.eval.runner import summarise_by_scenario
 
+    _check_run_arguments(episodes, seed, render, log)
+    frames: list[np.ndarray] = []
+    records: list[EpisodeRecord] = []
+    steps = None if log is None else _TransitionLog(log, policy_name, scenarios, env_config)
+    per = [
+        episodes // len(scenarios) + (i < episodes % len(scenarios)) for i in range(len(scenarios))
+    ]
+    fps = 4
+    for name, n in zip(scenarios, per, strict=True):
+        if n == 0:
+            continue
+        got, fps = _run_scenario(
+            name, n, policy_name, seed, env_config, sample, tanh_beta, render, frames, steps
+        )
+        records.extend(got)
+    if steps is not None:
+        steps.writer.close()
+        eprint(f"wrote {log}")
+    if render:
+        from drmpc.sim.render import save_video
+
+        save_video(frames, render, fps=fps)
+        eprint(f"wrote {render} ({len(frames)} frames)")
+    if records_out is not None:
+        records_out.extend(records)
+    return summarise_by_scenario(records)
+
+
+def _check_run_arguments(episodes: int, seed: int, render: str | None, log: str | None) -> None:
+    """Raise :class:`CLIError` for an episode count, seed or output file that is refused."""
     if not 1 <= episodes <= MAX_EPISODES:
         raise CLIError(f"--episodes must be in [1, {MAX_EPISODES:,}], got {episodes}")
     if not 0 <= seed <= MAX_SEED - episodes:
@@ -102,16 +133,23 @@ def run_policy(
         folder = Path(target).parent if target is not None else None
         if folder is not None and not folder.is_dir():
             raise CLIError(f"{flag} {target}: folder {folder} does not exist")
-    frames: list[np.ndarray] = []
-    records: list[EpisodeRecord] = []
-    writer = None
-    if log is not None:
+
+
+class _TransitionLog:
+    """The ``--log`` experience log, and the simulated clock that stamps its transitions.
+
+    One clock runs through every scenario, so the log's time stamps never go back.
+    """
+
+    def __init__(
+        self, log: str, policy_name: str, scenarios: Sequence[str], env_config: Any
+    ) -> None:
         from drmpc.core.config_io import to_dict
         from drmpc.env.config import EnvConfig
         from drmpc.runtime.experience_log import ExperienceLogWriter
 
         cfg = env_config or EnvConfig()
-        writer = ExperienceLogWriter(
+        self.writer = ExperienceLogWriter(
             log,
             metadata={
                 "policy": policy_name,
@@ -121,81 +159,89 @@ def run_policy(
                 "source": "drmpc simulate",
             },
         )
-    clock = [0.0]
+        self.clock = 0.0
 
-    def record_step(
-        obs: Any, reward: float, next_obs: Any, terminated: bool, truncated: bool, info: Any
-    ) -> None:
-        assert writer is not None
-        clock[0] += env.config.robot.dt
-        terms = {k.removeprefix("reward/"): v for k, v in info.items() if k.startswith("reward/")}
-        writer.log_transition(
-            clock[0],
-            obs,
-            info["executed_action"],
-            reward,
-            next_obs,
-            terminated,
-            truncated,
-            int(getattr(policy, "last_decision", {}).get("cell", -1)),
-            terms,
-        )
+    def on_step(self, env: Any, policy: Any) -> Callable[..., None]:
+        """The ``on_step`` callback of :func:`run_episodes` that logs ``policy`` in ``env``."""
 
-    per = [
-        episodes // len(scenarios) + (i < episodes % len(scenarios)) for i in range(len(scenarios))
-    ]
-    fps = 4
-    for name, n in zip(scenarios, per, strict=True):
-        if n == 0:
-            continue
-        env = PathCrowdEnv(name, env_config, render_mode="rgb_array" if render else None)
-        fps = int(env.metadata["render_fps"])
-        policy = make_policy(policy_name, env, sample=sample, tanh_beta=tanh_beta)
-
-        counter = iter(range(1, n + 1))
-
-        def progress(rec: EpisodeRecord, _n: int = n, _name: str = name, _c: Any = counter) -> None:
-            done = next(_c)
-            eprint(
-                f"[{_name} {done}/{_n}] leg {rec.leg}: {rec.outcome} in {rec.steps} steps"
-                + (f", nnt {rec.nnt:.2f}" if rec.nnt is not None else "")
+        def record_step(
+            obs: Any, reward: float, next_obs: Any, terminated: bool, truncated: bool, info: Any
+        ) -> None:
+            self.clock += env.config.robot.dt
+            terms = {
+                k.removeprefix("reward/"): v for k, v in info.items() if k.startswith("reward/")
+            }
+            self.writer.log_transition(
+                self.clock,
+                obs,
+                info["executed_action"],
+                reward,
+                next_obs,
+                terminated,
+                truncated,
+                int(getattr(policy, "last_decision", {}).get("cell", -1)),
+                terms,
             )
 
-        on_frame: Callable[[np.ndarray], None] | None = None
-        on_episode: Callable[[EpisodeRecord], None] = progress
-        actor: Any = policy
-        if render:
-            on_frame = frames.append
-            actor = _CaptionedPolicy(policy, env, n)
+        return record_step
 
-            def held(rec: EpisodeRecord, _inner: Any = progress, _f: int = fps) -> None:
-                frames.extend([frames[-1]] * int(OUTCOME_HOLD_S * _f))  # hold the outcome
-                _inner(rec)
 
-            on_episode = held
+def _run_scenario(
+    name: str,
+    n: int,
+    policy_name: str,
+    seed: int,
+    env_config: Any,
+    sample: bool,
+    tanh_beta: float | None,
+    render: str | None,
+    frames: list[np.ndarray],
+    steps: _TransitionLog | None,
+) -> tuple[list[EpisodeRecord], int]:
+    """Run ``n`` seeded episodes of scenario ``name``; their records and the video's fps.
 
-        records.extend(
-            run_episodes(
-                env,
-                actor,
-                n,
-                seed,
-                on_frame=on_frame,
-                progress=on_episode,
-                on_step=record_step if writer is not None else None,
-            )
+    With ``render``, the frames (each episode's last one held) are appended to ``frames``;
+    with ``steps``, every transition goes to the experience log.
+    """
+    from drmpc.env.crowd_env import PathCrowdEnv
+    from drmpc.eval.policies import make_policy
+    from drmpc.eval.runner import run_episodes
+
+    env = PathCrowdEnv(name, env_config, render_mode="rgb_array" if render else None)
+    fps = int(env.metadata["render_fps"])
+    policy = make_policy(policy_name, env, sample=sample, tanh_beta=tanh_beta)
+    counter = iter(range(1, n + 1))
+
+    def progress(rec: EpisodeRecord) -> None:
+        done = next(counter)
+        eprint(
+            f"[{name} {done}/{n}] leg {rec.leg}: {rec.outcome} in {rec.steps} steps"
+            + (f", nnt {rec.nnt:.2f}" if rec.nnt is not None else "")
         )
-    if writer is not None:
-        writer.close()
-        eprint(f"wrote {log}")
+
+    on_frame: Callable[[np.ndarray], None] | None = None
+    on_episode: Callable[[EpisodeRecord], None] = progress
+    actor: Any = policy
     if render:
-        from drmpc.sim.render import save_video
+        on_frame = frames.append
+        actor = _CaptionedPolicy(policy, env, n)
 
-        save_video(frames, render, fps=fps)
-        eprint(f"wrote {render} ({len(frames)} frames)")
-    if records_out is not None:
-        records_out.extend(records)
-    return summarise_by_scenario(records)
+        def held(rec: EpisodeRecord) -> None:
+            frames.extend([frames[-1]] * int(OUTCOME_HOLD_S * fps))  # hold the outcome
+            progress(rec)
+
+        on_episode = held
+
+    records = run_episodes(
+        env,
+        actor,
+        n,
+        seed,
+        on_frame=on_frame,
+        progress=on_episode,
+        on_step=steps.on_step(env, policy) if steps is not None else None,
+    )
+    return records, fps
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:

@@ -63,6 +63,7 @@ from drmpc.rl.trainer import (
     validate,
 )
 from drmpc.rl.validate import InvalidTransitionError, load_resumable, transition_limits
+from drmpc.runtime.link_keys import CurveKeys, allow_only, curve_keys, make_server
 from drmpc.runtime.streaming import endpoints
 from drmpc.runtime.wire import MAX_HEADER_BYTES, PolicyWeights, Transition, encode_weights
 from drmpc.safety.ood import KNNOODDetector
@@ -98,6 +99,13 @@ class LearnerConfig:
             (ZeroMQ's ``Peer-Address``; tcp endpoints only; ``""``, the default: from any
             peer). An address is no authentication: it keeps other hosts from ending the
             run or feeding it, not a host that can take that address.
+        curve_secret_key: path of the learner's secret certificate (``learner.key_secret``,
+            :func:`drmpc.runtime.link_keys.generate_keys`); with ``curve_robot_key``, both
+            sockets are ZeroMQ CURVE servers: the link is encrypted and only that robot gets
+            through (``""``, the default: unencrypted, any peer connects). Ours.
+        curve_robot_key: path of the robot's public certificate (``robot.key``): the one
+            client key allowed to send transitions and receive weights. Set with
+            ``curve_secret_key`` or not at all.
     """
 
     bind: str = "tcp://*:5555"
@@ -107,6 +115,8 @@ class LearnerConfig:
     queue_limit: int = 10_000
     max_message_bytes: int = 1 << 20
     robot_address: str = ""
+    curve_secret_key: str = ""
+    curve_robot_key: str = ""
 
     def __post_init__(self) -> None:
         endpoints(self.bind)
@@ -125,6 +135,19 @@ class LearnerConfig:
             )
         if self.robot_address and not self.bind.startswith("tcp://"):
             raise ValueError("robot_address needs a tcp:// bind (other transports have none)")
+        self.curve()
+
+    def curve(self) -> CurveKeys | None:
+        """The learner's CURVE keys (``peer``: the robot's); ``None``: unencrypted.
+
+        Raises:
+            ValueError: only one of the two paths set, or a key file unusable (named).
+        """
+        return curve_keys(
+            self.curve_secret_key,
+            self.curve_robot_key,
+            ("LearnerConfig.curve_secret_key", "LearnerConfig.curve_robot_key"),
+        )
 
 
 class LearnerService:
@@ -162,8 +185,7 @@ class LearnerService:
         self.out = Path(out_dir)
         state: dict[str, Any] | None = None
         if resume:
-            cfg, saved_config, state = _resume_state(self.out)
-            config = config or saved_config
+            cfg, config, state = _resume_state(self.out, config)
         validate(cfg)
         t = cfg.train
         if t.model not in REMOTE_MODELS:
@@ -222,7 +244,11 @@ class LearnerService:
         else:
             self._load_state(state)
         atomic_write_json(self.out / "learner.json", to_dict(self.config))
+        keys = self.config.curve()
         self._ctx = zmq.Context()
+        # The ZAP handler runs before anything binds: a CURVE server without one lets every
+        # client key in.
+        self._auth = None if keys is None else allow_only(self._ctx, keys.peer)
         t_ep, w_ep = endpoints(self.config.bind)
         self._pull = self._ctx.socket(zmq.PULL)
         self._pull.setsockopt(zmq.RCVHWM, self.config.queue_limit)
@@ -232,6 +258,8 @@ class LearnerService:
         self._pub.setsockopt(zmq.SNDHWM, 4)
         self._pub.setsockopt(zmq.LINGER, 1000)
         for sock, ep in ((self._pull, t_ep), (self._pub, w_ep)):
+            if keys is not None:
+                make_server(sock, keys)
             try:
                 sock.bind(ep)
             except zmq.ZMQError as exc:
@@ -465,14 +493,34 @@ class LearnerService:
     def _close(self) -> None:
         self._pull.close(linger=0)
         self._pub.close()
+        if self._auth is not None:
+            self._auth.stop()  # its sockets would keep the context from terminating
         self._ctx.term()
 
 
-def _resume_state(out: Path) -> tuple[ExperimentConfig, LearnerConfig, dict[str, Any]]:
-    """The saved experiment config, transport settings and learner state of a run folder."""
+def saved_learner_config(out: str | Path, **changes: Any) -> LearnerConfig:
+    """The transport settings saved in a run folder's ``learner.json``, fields replaced.
+
+    Replacing before the settings are built lets a resumed run point at key files that have
+    moved (the saved paths are never checked).
+
+    Raises:
+        FileNotFoundError: no ``learner.json``.
+        ValueError: an unknown field or an unusable value (named).
+    """
+    path = Path(out) / "learner.json"
+    if not path.is_file():
+        raise FileNotFoundError(f"cannot resume: {path} does not exist")
+    return from_dict(LearnerConfig, {**json.loads(path.read_text()), **changes})
+
+
+def _resume_state(
+    out: Path, config: LearnerConfig | None
+) -> tuple[ExperimentConfig, LearnerConfig, dict[str, Any]]:
+    """The saved experiment config, transport settings (unless given) and learner state."""
     for name in ("config.json", "learner.json", "checkpoint.pt"):
         if not (out / name).is_file():
             raise FileNotFoundError(f"cannot resume: {out / name} does not exist")
     cfg = from_dict(ExperimentConfig, json.loads((out / "config.json").read_text()), saved=True)
-    lc = from_dict(LearnerConfig, json.loads((out / "learner.json").read_text()))
+    lc = config or saved_learner_config(out)
     return cfg, lc, load_resumable(out / "checkpoint.pt", kind="learner-state")

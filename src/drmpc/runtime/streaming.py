@@ -11,7 +11,9 @@ the learner's newest weights.
 
 Sockets (two per link, derived from one endpoint by :func:`endpoints`)
     transitions: robot ``PUSH`` -> learner ``PULL`` (transitions and small control messages,
-    in order); weights: learner ``PUB`` -> robot ``SUB``.
+    in order); weights: learner ``PUB`` -> robot ``SUB``. With keys
+    (``StreamConfig.curve_*``, :mod:`drmpc.runtime.link_keys`), both are ZeroMQ CURVE
+    connections: encrypted, and open only to the robot key the learner allows.
 
 Messages are ZeroMQ multipart messages whose first frame is a JSON header. Nothing received
 is unpickled: arrays travel as raw frames described by the header (dtype from a fixed list,
@@ -55,6 +57,7 @@ from typing import Any
 
 import zmq
 
+from drmpc.runtime.link_keys import CurveKeys, curve_keys, make_client
 from drmpc.runtime.wire import (
     PolicyWeights,
     StreamError,
@@ -80,6 +83,12 @@ class StreamConfig:
         queue_limit: transitions queued on the robot before sending blocks (ZeroMQ's high
             water mark; 10,000: 40 minutes of the paper's 4 Hz experience).
         linger_s: at close, time left to deliver queued messages (5 s).
+        curve_secret_key: path of the robot's secret certificate (``robot.key_secret``,
+            :func:`drmpc.runtime.link_keys.generate_keys`); with ``curve_learner_key``, both
+            channels are encrypted and authenticated with ZeroMQ CURVE (``""``, the default:
+            unencrypted). Ours.
+        curve_learner_key: path of the learner's public certificate (``learner.key``): the
+            only learner this robot talks to. Set with ``curve_secret_key`` or not at all.
     """
 
     weights_timeout_s: float = 60.0
@@ -87,6 +96,8 @@ class StreamConfig:
     send_timeout_s: float = 10.0
     queue_limit: int = 10_000
     linger_s: float = 5.0
+    curve_secret_key: str = ""
+    curve_learner_key: str = ""
 
     def __post_init__(self) -> None:
         for name in ("weights_timeout_s", "sync_every_s", "send_timeout_s"):
@@ -97,6 +108,26 @@ class StreamConfig:
             raise ValueError(f"StreamConfig.queue_limit must be >= 1, got {self.queue_limit}")
         if not (math.isfinite(self.linger_s) and self.linger_s >= 0):
             raise ValueError(f"StreamConfig.linger_s must be >= 0, got {self.linger_s!r}")
+        self.curve()
+
+    def curve(self) -> CurveKeys | None:
+        """The robot's CURVE keys; ``None``: the link is unencrypted.
+
+        Raises:
+            ValueError: only one of the two paths set, or a key file unusable (named).
+        """
+        return curve_keys(
+            self.curve_secret_key,
+            self.curve_learner_key,
+            ("StreamConfig.curve_secret_key", "StreamConfig.curve_learner_key"),
+        )
+
+
+# A CURVE handshake that fails looks like a learner that is not there: say what to check.
+_KEYS_HINT = (
+    ". With CURVE keys: does the learner hold this robot's public key, and this robot the "
+    "learner's?"
+)
 
 
 def endpoints(endpoint: str) -> tuple[str, str]:
@@ -140,7 +171,10 @@ class TransitionSender:
         self.endpoint = endpoint
         self.config = config or StreamConfig()
         ctx = context or zmq.Context.instance()
+        keys = self.config.curve()
         self._sock = ctx.socket(zmq.PUSH)
+        if keys is not None:
+            make_client(self._sock, keys)
         self._sock.setsockopt(zmq.SNDHWM, self.config.queue_limit)
         self._sock.setsockopt(zmq.SNDTIMEO, int(1000 * self.config.send_timeout_s))
         self._sock.setsockopt(zmq.LINGER, int(1000 * self.config.linger_s))
@@ -157,6 +191,7 @@ class TransitionSender:
             raise RuntimeError(
                 f"could not queue {what} for the learner at {self.endpoint} within "
                 f"{self.config.send_timeout_s:g} s (queue full: is the learner running?)"
+                f"{_KEYS_HINT if self.config.curve_secret_key else ''}"
             ) from None
 
     def send(self, tr: Transition) -> None:
@@ -202,7 +237,10 @@ class WeightSubscriber:
         self.endpoint = endpoint
         self.config = config or StreamConfig()
         ctx = context or zmq.Context.instance()
+        keys = self.config.curve()
         self._sock = ctx.socket(zmq.SUB)
+        if keys is not None:
+            make_client(self._sock, keys)
         self._sock.setsockopt(zmq.LINGER, 0)
         self._sock.setsockopt(zmq.SUBSCRIBE, b"")
         self._sock.connect(endpoint)
@@ -291,7 +329,8 @@ class RobotLink:
                     f"no weights from the learner at {self.learner} within "
                     f"{c.weights_timeout_s:g} s (waiting for {what}): is 'drmpc learner' "
                     f"running and reachable at {self.learner}? A busy learner may need a "
-                    f"longer --timeout (now {c.weights_timeout_s:g} s){reason}"
+                    f"longer --timeout (now {c.weights_timeout_s:g} s)"
+                    f"{_KEYS_HINT if c.curve_secret_key else ''}{reason}"
                 )
             if now >= next_sync:
                 self.sender.sync()

@@ -4,7 +4,8 @@ Every subcommand writes results to stdout (exactly one JSON object with ``--json
 progress to stderr. Bad input exits with status 2 and a one-line message, never a traceback.
 Each subcommand lives in its own module with its parser: :mod:`drmpc.cli.episodes`
 (simulate, evaluate), :mod:`drmpc.cli.train`, :mod:`drmpc.cli.experiments` (experiment,
-screen, plot) and :mod:`drmpc.cli.actor_learner` (learner, actor).
+screen, plot), :mod:`drmpc.cli.actor_learner` (learner, actor) and :mod:`drmpc.cli.keys`
+(keys).
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ import os
 import sys
 from collections.abc import Sequence
 
-from drmpc.cli import actor_learner, episodes, experiments, train
+from drmpc.cli import actor_learner, episodes, experiments, keys, train
 from drmpc.cli.common import EXIT_INTERRUPTED, EXIT_USAGE, CLIError, eprint
 from drmpc.cli.experiments import print_grid_status
 
@@ -42,6 +43,7 @@ def build_parser(
     train.add_departures_parser(sub)
     experiments.add_parsers(sub, with_train_options, show_all)
     actor_learner.add_parsers(sub, with_config_options=with_train_options, show_all=show_all)
+    keys.add_parser(sub)
     return parser
 
 

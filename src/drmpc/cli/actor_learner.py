@@ -5,6 +5,9 @@ Start the learner on the training computer, then the robot side (here the simula
     drmpc learner --model dr-mpc-ood --bind tcp://*:5555 --out runs/remote --pause-every
     drmpc actor --learner tcp://learner-host:5555 --steps 37500
 
+With keys from ``drmpc keys`` (``--curve-*`` on both sides) the link is encrypted and only
+the robot whose public key the learner was given gets through.
+
 Problems raise ``ValueError``/``RuntimeError`` with the problem named; ``drmpc``'s main
 prints them as one line.
 """
@@ -25,7 +28,7 @@ from drmpc.core.names import REMOTE_MODELS
 def cmd_learner(args: argparse.Namespace) -> int:
     """``drmpc learner``: receive transitions, update, publish weights."""
     from drmpc.core.config_io import apply_overrides, overrides_from_args
-    from drmpc.rl.remote import LearnerConfig, LearnerService
+    from drmpc.rl.remote import LearnerConfig, LearnerService, saved_learner_config
     from drmpc.rl.trainer import ExperimentConfig, TrainConfig
 
     if args.steps < 1:
@@ -36,10 +39,15 @@ def cmd_learner(args: argparse.Namespace) -> int:
     if (Path(out) / "final.pt").exists():
         raise ValueError(f"{out} already holds a finished run; use another --out")
     bind = args.bind or "tcp://*:5555"
+    curve = _key_paths(args, curve_secret_key="secret", curve_robot_key="robot")
     if args.resume:
         if args.out is not None:
             raise ValueError("--resume continues in its own folder; drop --out")
-        service = LearnerService(ExperimentConfig(), out, progress=not args.quiet, resume=True)
+        # Given key options replace the saved ones (keys moved, or encryption turned on).
+        saved = saved_learner_config(out, **curve) if curve else None
+        service = LearnerService(
+            ExperimentConfig(), out, saved, progress=not args.quiet, resume=True
+        )
         if args.bind is not None and args.bind != service.config.bind:
             raise ValueError(
                 f"{out} was bound to {service.config.bind}; resume it there (drop --bind)"
@@ -63,11 +71,16 @@ def cmd_learner(args: argparse.Namespace) -> int:
         )
         cfg = apply_overrides(cfg, overrides_from_args(args))
         lc = LearnerConfig(
-            bind=bind, pause_every=args.pause_every, publish_every=args.publish_every
+            bind=bind, pause_every=args.pause_every, publish_every=args.publish_every, **curve
         )
         service = LearnerService(cfg, out, lc, progress=not args.quiet)
+    link = (
+        f"CURVE, robot key {service.config.curve_robot_key} only"
+        if service.config.curve_robot_key
+        else "unencrypted"
+    )
     print(
-        f"learner {service.cfg.train.model}: transitions on {bind}, pause every "
+        f"learner {service.cfg.train.model}: transitions on {bind} ({link}), pause every "
         f"{service.config.pause_every or 'never'}; writing {out}",
         file=sys.stderr,
         flush=True,
@@ -94,13 +107,45 @@ def cmd_actor(args: argparse.Namespace) -> int:
         args.learner,
         scenario=args.scenario,
         seed=args.seed,
-        stream=StreamConfig(weights_timeout_s=args.timeout),
+        stream=StreamConfig(
+            weights_timeout_s=args.timeout,
+            **_key_paths(args, curve_secret_key="secret", curve_learner_key="learner"),
+        ),
     )
     t0 = time.perf_counter()
     summary = actor.run(args.steps)
     out: dict[str, Any] = {**asdict(summary), "seconds": round(time.perf_counter() - t0, 3)}
     print(dumps_json(out))
     return 0
+
+
+def _key_paths(args: argparse.Namespace, **fields: str) -> dict[str, Any]:
+    """The ``--curve-*`` options given, as config fields (absolute paths; "" stays off).
+
+    Absolute, because ``learner.json`` keeps them for a resume from another folder.
+    """
+    out: dict[str, Any] = {}
+    for field, option in fields.items():
+        value = getattr(args, f"curve_{option}_key")
+        if value is not None:
+            out[field] = str(Path(value).absolute()) if value else ""
+    return out
+
+
+def _add_key_options(parser: argparse.ArgumentParser, own: str, other: str) -> None:
+    parser.add_argument(
+        "--curve-secret-key",
+        default=None,
+        metavar="FILE",
+        help=f"this end's secret certificate ({own}.key_secret from 'drmpc keys'); with "
+        f"--curve-{other}-key the link is encrypted with ZeroMQ CURVE (default: unencrypted)",
+    )
+    parser.add_argument(
+        f"--curve-{other}-key",
+        default=None,
+        metavar="FILE",
+        help=f"the {other}'s public certificate ({other}.key): the only {other} this end talks to",
+    )
 
 
 def add_parsers(sub: Any, with_config_options: bool = True, show_all: bool = False) -> None:
@@ -150,6 +195,7 @@ def add_parsers(sub: Any, with_config_options: bool = True, show_all: bool = Fal
     ln.add_argument(
         "--publish-every", type=int, default=100, help="updates between weight publications"
     )
+    _add_key_options(ln, "learner", "robot")
     ln.add_argument("--quiet", action="store_true", help="no progress bar")
     if with_config_options:
         add_experiment_options(ln, show_all)
@@ -174,4 +220,5 @@ def add_parsers(sub: Any, with_config_options: bool = True, show_all: bool = Fal
         default=60.0,
         help="seconds to wait for the learner's weights before giving up (default 60)",
     )
+    _add_key_options(ac, "robot", "learner")
     ac.set_defaults(func=cmd_actor)

@@ -14,12 +14,20 @@ import argparse
 import os
 import sys
 from collections.abc import Sequence
+from typing import NoReturn
 
 from drmpc.cli import actor_learner, episodes, experiments, keys, train
 from drmpc.cli.common import EXIT_INTERRUPTED, EXIT_USAGE, CLIError, eprint
 from drmpc.cli.experiments import print_grid_status
 
 __all__ = ["CLIError", "build_parser", "main", "print_grid_status"]
+
+
+class _Parser(argparse.ArgumentParser):
+    """An argument parser whose usage errors are one line (the usage is one --help away)."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
 def build_parser(
@@ -33,7 +41,7 @@ def build_parser(
             fast).
         show_all: list the config-field options in ``--help`` (what ``--help-all`` asks).
     """
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="drmpc", description="DR-MPC social navigation: simulate, train, evaluate."
     )
     sub = parser.add_subparsers(dest="command", required=True)

@@ -44,7 +44,7 @@ def env_config(args: argparse.Namespace) -> Any:
     from drmpc.env.config import EnvConfig
 
     over = {k.removeprefix("env."): v for k, v in overrides_from_args(args).items()}
-    return apply_overrides(EnvConfig(), over)
+    return apply_overrides(EnvConfig(), over, where="env")
 
 
 def add_experiment_options(parser: argparse.ArgumentParser, show_all: bool) -> None:

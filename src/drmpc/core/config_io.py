@@ -243,10 +243,20 @@ def overrides_from_args(args: argparse.Namespace) -> dict[str, Any]:
     return {k[4:]: v for k, v in vars(args).items() if k.startswith("cfg:")}
 
 
-def apply_overrides(cfg: T, overrides: dict[str, Any]) -> T:
-    """Return ``cfg`` with dotted-path fields replaced (``{"reward.goal": -5.0}``)."""
+def apply_overrides(cfg: T, overrides: dict[str, Any], where: str = "") -> T:
+    """Return ``cfg`` with dotted-path fields replaced (``{"reward.goal": -5.0}``).
+
+    Args:
+        cfg: the config.
+        overrides: dotted field paths relative to ``cfg`` and their values.
+        where: ``cfg``'s own place in the whole config (``env``), for error messages.
+
+    Raises:
+        ValueError: an unknown field, or a value out of its range (named by its full path).
+    """
     for dotted, value in overrides.items():
-        cfg = _replace_path(cfg, dotted.split("."), value, dotted)
+        full = f"{where}.{dotted}" if where else dotted
+        cfg = _replace_path(cfg, dotted.split("."), value, full)
     return cfg
 
 

@@ -193,7 +193,24 @@ def decode_transition(
     """
     head = _header(frames, ("transition",))
     seq = _int(head, "seq")
-    meta = head.get("arrays")
+    arrays = _decode_arrays(head.get("arrays"), frames)
+    obs, next_obs = _observations(arrays, expected)
+    reward, terminated, cell, outcome, info = _decode_fields(head)
+    return seq, Transition(
+        obs=obs,
+        action=arrays["action"],
+        reward=reward,
+        next_obs=next_obs,
+        terminated=terminated,
+        executed_action=arrays["executed_action"],
+        cell=cell,
+        outcome=outcome,
+        info=info,
+    )
+
+
+def _decode_arrays(meta: Any, frames: list[bytes]) -> dict[str, np.ndarray]:
+    """The announced arrays as read-only views of their frames, each checked against its entry."""
     if not isinstance(meta, list) or len(meta) > MAX_ARRAYS:
         raise StreamError(f"transition field arrays must be a list of at most {MAX_ARRAYS}")
     if len(frames) != len(meta) + 1:
@@ -206,13 +223,13 @@ def decode_transition(
             raise StreamError("transition array entries need a name")
         name, dtype, shape = m["name"], m.get("dtype"), m.get("shape")
         if dtype not in ARRAY_DTYPES:
-            raise StreamError(f"array {name} has dtype {dtype!r}, not one of {ARRAY_DTYPES}")
+            raise StreamError(f"array {name} has dtype {dtype!r:.40}, not one of {ARRAY_DTYPES}")
         if not (
             isinstance(shape, list)
             and len(shape) <= 8
             and all(isinstance(d, int) and not isinstance(d, bool) and d >= 0 for d in shape)
         ):
-            raise StreamError(f"array {name} has an invalid shape {shape!r}")
+            raise StreamError(f"array {name} has an invalid shape {shape!r:.60}")
         dt = np.dtype(dtype)
         size = math.prod(shape) * dt.itemsize
         buf = memoryview(frame)
@@ -223,6 +240,14 @@ def decode_transition(
         if name in arrays:
             raise StreamError(f"array {name} appears twice")
         arrays[name] = np.frombuffer(buf, dtype=dt).reshape(shape)
+    return arrays
+
+
+def _observations(
+    arrays: dict[str, np.ndarray],
+    expected: Mapping[str, tuple[tuple[int, ...], np.dtype]] | None,
+) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """``(obs, next_obs)`` from the arrays, the actions checked, in ``expected``'s layout."""
     obs = {k[4:]: v for k, v in arrays.items() if k.startswith("obs/")}
     next_obs = {k[9:]: v for k, v in arrays.items() if k.startswith("next_obs/")}
     known = {f"obs/{k}" for k in obs} | {f"next_obs/{k}" for k in next_obs}
@@ -237,50 +262,48 @@ def decode_transition(
             raise StreamError(f"{name} must be 2 finite numbers (v, w), got {a.tolist()}")
     if set(obs) != set(next_obs):
         raise StreamError("transition obs and next_obs have different keys")
-    if expected is not None:
-        missing = sorted(set(expected) - set(obs))
-        unknown = sorted(set(obs) - set(expected))
-        if missing or unknown:
-            raise StreamError(
-                "transition observation keys do not match the learner's: "
-                + ", ".join([f"missing {k}" for k in missing] + [f"unknown {k}" for k in unknown])
-            )
-        for key, (shape, dtype) in expected.items():
-            for prefix, o in (("obs", obs), ("next_obs", next_obs)):
-                a = o[key]
-                if a.shape != tuple(shape) or a.dtype != dtype:
-                    raise StreamError(
-                        f"array {prefix}/{key} is {a.shape} {a.dtype}, the learner expects "
-                        f"{tuple(shape)} {np.dtype(dtype).name}"
-                    )
+    if expected is None:
+        return obs, next_obs
+    missing = sorted(set(expected) - set(obs))
+    unknown = sorted(set(obs) - set(expected))
+    if missing or unknown:
+        raise StreamError(
+            "transition observation keys do not match the learner's: "
+            + ", ".join([f"missing {k}" for k in missing] + [f"unknown {k}" for k in unknown])
+        )
+    for key, (shape, dtype) in expected.items():
+        for prefix, o in (("obs", obs), ("next_obs", next_obs)):
+            a = o[key]
+            if a.shape != tuple(shape) or a.dtype != dtype:
+                raise StreamError(
+                    f"array {prefix}/{key} is {a.shape} {a.dtype}, the learner expects "
+                    f"{tuple(shape)} {np.dtype(dtype).name}"
+                )
+    return obs, next_obs
+
+
+def _decode_fields(
+    head: Mapping[str, Any],
+) -> tuple[float, bool, int, str | None, dict[str, float]]:
+    """The header's reward, terminated flag, cell, outcome and info, each checked."""
     reward: Any = head.get("reward")
     if not _finite_number(reward):
         raise StreamError(f"transition reward must be a finite number, got {reward!r:.40}")
     terminated = head.get("terminated")
     if not isinstance(terminated, bool):
-        raise StreamError(f"transition terminated must be true or false, got {terminated!r}")
+        raise StreamError(f"transition terminated must be true or false, got {terminated!r:.40}")
     cell = head.get("cell")
-    if isinstance(cell, bool) or not isinstance(cell, int) or cell < -1:
-        raise StreamError(f"transition cell must be an integer >= -1, got {cell!r}")
+    if isinstance(cell, bool) or not isinstance(cell, int) or not -1 <= cell < 2**63:
+        raise StreamError(f"transition cell must be an integer >= -1, got {cell!r:.40}")
     outcome = head.get("outcome")
     if outcome is not None and not isinstance(outcome, str):
-        raise StreamError(f"transition outcome must be a string or null, got {outcome!r}")
+        raise StreamError(f"transition outcome must be a string or null, got {outcome!r:.40}")
     info = head.get("info", {})
     if not isinstance(info, dict) or not all(
         isinstance(k, str) and _finite_number(v) for k, v in info.items()
     ):
         raise StreamError("transition info must map names to finite numbers")
-    return seq, Transition(
-        obs=obs,
-        action=arrays["action"],
-        reward=float(reward),
-        next_obs=next_obs,
-        terminated=terminated,
-        executed_action=arrays["executed_action"],
-        cell=cell,
-        outcome=outcome,
-        info={k: float(v) for k, v in info.items()},
-    )
+    return float(reward), terminated, cell, outcome, {k: float(v) for k, v in info.items()}
 
 
 def encode_control(kind: str, sent: int) -> list[bytes]:

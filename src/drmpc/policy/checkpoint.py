@@ -19,7 +19,7 @@ import os
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 import torch
@@ -164,8 +164,6 @@ def load_policy_checkpoint(
             unusable config, weights that do not fit the network or hold NaN or infinity,
             or a ``dr-mpc-ood`` policy without a valid (non-empty, finite) OOD index.
     """
-    from drmpc.core.config_io import from_dict
-
     data = load_checkpoint(os.fspath(path), kind="policy")
     kind = str(data.get("model"))
     if kind not in MODELS:
@@ -173,26 +171,11 @@ def load_policy_checkpoint(
     cfg = data.get("config")
     if not isinstance(cfg, dict):
         raise CheckpointError(f"checkpoint {path} has no config")
-    env = cfg.get("env", {})
     try:
-        if not isinstance(env, dict):
-            raise ValueError("config field env must be a mapping")
-        obs = from_dict(ObservationConfig, env.get("obs", {}), "env.obs", saved=True)
-        robot = from_dict(RobotConfig, env.get("robot", {}), "env.robot", saved=True)
-        mpc = from_dict(MPCConfig, env.get("mpc", {}), "env.mpc", saved=True)
-        term = from_dict(
-            TerminationConfig, env.get("termination", {}), "env.termination", saved=True
-        )
-        crowd = from_dict(CrowdConfig, env.get("crowd", {}), "env.crowd", saved=True)
-        section = cfg.get("agent", {})
-        if not isinstance(section, dict):
-            raise ValueError("config field agent must be a mapping")
-        actor = {k: v for k, v in section.items() if k in ActorConfig.field_names()}
-        actor_cfg = from_dict(ActorConfig, actor, "agent", saved=True)
-        ood_cfg = from_dict(OODConfig, cfg.get("ood", {}), "ood", saved=True)
-        node_spacing = float(env.get("node_spacing", 0.2))
+        saved = _saved_parts(cfg)
     except (ValueError, TypeError, AttributeError) as exc:
         raise CheckpointError(f"checkpoint {path} has an unusable config: {exc}") from exc
+    obs, robot, actor_cfg = saved.obs, saved.robot, saved.actor
     if check is not None:
         check(obs, robot)
     if kind == "dr-mpc-ood" and not data.get("ood"):
@@ -202,7 +185,7 @@ def load_policy_checkpoint(
         )
     agent = PolicyActor(kind, actor_cfg, obs, robot, torch.device(device), seed=0)
     detector = (
-        KNNOODDetector(ood_cfg, actor_cfg.network.fused_dim) if kind == "dr-mpc-ood" else None
+        KNNOODDetector(saved.ood, actor_cfg.network.fused_dim) if kind == "dr-mpc-ood" else None
     )
     apply_policy_weights(
         agent, detector, data.get("actor"), data.get("ood", {}), f"checkpoint {path}"
@@ -216,11 +199,52 @@ def load_policy_checkpoint(
         detector=detector,
         obs=obs,
         robot=robot,
-        mpc=mpc,
-        termination=term,
-        human_radius=float(crowd.radius),
-        node_spacing=node_spacing,
+        mpc=saved.mpc,
+        termination=saved.termination,
+        human_radius=float(saved.crowd.radius),
+        node_spacing=saved.node_spacing,
     )
+
+
+class _SavedParts(NamedTuple):
+    """The parts of a saved experiment config that a policy needs."""
+
+    obs: ObservationConfig
+    robot: RobotConfig
+    mpc: MPCConfig
+    termination: TerminationConfig
+    crowd: CrowdConfig
+    actor: ActorConfig
+    ood: OODConfig
+    node_spacing: float
+
+
+def _saved_parts(cfg: dict[str, Any]) -> _SavedParts:
+    """Read the policy's parts of a checkpoint's config, as the run saved it.
+
+    Raises:
+        ValueError: a section that is not a mapping, or a field of the wrong type or range.
+    """
+    from drmpc.core.config_io import from_dict
+
+    env = cfg.get("env", {})
+    if not isinstance(env, dict):
+        raise ValueError("config field env must be a mapping")
+    obs = from_dict(ObservationConfig, env.get("obs", {}), "env.obs", saved=True)
+    robot = from_dict(RobotConfig, env.get("robot", {}), "env.robot", saved=True)
+    mpc = from_dict(MPCConfig, env.get("mpc", {}), "env.mpc", saved=True)
+    term = from_dict(TerminationConfig, env.get("termination", {}), "env.termination", saved=True)
+    crowd = from_dict(CrowdConfig, env.get("crowd", {}), "env.crowd", saved=True)
+    section = cfg.get("agent", {})
+    if not isinstance(section, dict):
+        raise ValueError("config field agent must be a mapping")
+    actor = {k: v for k, v in section.items() if k in ActorConfig.field_names()}
+    actor_cfg = from_dict(ActorConfig, actor, "agent", saved=True)
+    ood_cfg = from_dict(OODConfig, cfg.get("ood", {}), "ood", saved=True)
+    spacing = env.get("node_spacing", 0.2)
+    if isinstance(spacing, bool) or not isinstance(spacing, int | float) or not 0 < spacing <= 10:
+        raise ValueError(f"config field env.node_spacing must be in (0, 10], got {spacing!r:.40}")
+    return _SavedParts(obs, robot, mpc, term, crowd, actor_cfg, ood_cfg, float(spacing))
 
 
 def apply_policy_weights(

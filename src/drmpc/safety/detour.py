@@ -281,57 +281,18 @@ def plan_detour(
         dt: the observation's step, seconds.
     """
     line = _polyline(np.asarray(obs["path"], dtype=np.float64)[:, :2])
-    pos, speed = observed_speeds(obs, dt)
-    if line is None or pos.shape[0] == 0:
+    found = _standing_ahead(obs, line, cfg, clearance, dt) if line is not None else None
+    if line is None or found is None:
         memory.clear()
         return None
-    (s_robot,), (e_robot,) = project(np.zeros((1, 2)), line)
-    s_h, l_h = project(pos, line)
-    ahead = s_h - s_robot
-    block = (
-        (speed <= cfg.standing_speed)
-        & (np.abs(l_h) < clearance)
-        & (ahead >= -cfg.behind)
-        & (ahead <= cfg.lookahead)
-    )
-    if not block.any():
-        memory.clear()
-        return None
-    ahead, l_h = ahead[block], l_h[block]
+    s_robot, e_robot, ahead, l_h = found
     first = int(np.argmin(ahead))
     group = ahead <= ahead[first] + _GROUP_SPAN * clearance
     target = {1: float(l_h[group].max() + clearance), -1: float(l_h[group].min() - clearance)}
     excess = {sd: max(abs(t) - limit, 0.0) for sd, t in target.items()}
     feasible = {sd: excess[sd] == 0.0 for sd in target}
     cost = {sd: abs(float(np.clip(t, -limit, limit)) - e_robot) for sd, t in target.items()}
-    # The group passed at the last step, if one of its people is still in this one.
-    match = (
-        np.flatnonzero(
-            group
-            & (np.abs(l_h - memory.lateral) <= cfg.same_group)
-            & (ahead <= memory.ahead + cfg.same_group)
-        )
-        if memory.side != 0
-        else np.zeros(0, dtype=np.int64)
-    )
-    if match.size:
-        anchor = int(match[np.argmin(np.abs(l_h[match] - memory.lateral))])
-        side = memory.side
-        # Switch only to a feasible side that is clearly cheaper, or away from a side that
-        # became infeasible by more than the hysteresis (a little short of room, the robot
-        # squeezes by under the CVMM check rather than crossing between people).
-        other_better = feasible[-side] and cost[-side] + cfg.hysteresis < cost[side]
-        if other_better or (feasible[-side] and excess[side] > cfg.hysteresis):
-            side = -side
-    else:
-        anchor = first
-        options = [sd for sd in (-1, 1) if feasible[sd]]
-        if options:
-            # Cheapest lateral travel; then more room to spare; then right (backup order).
-            key = {sd: (round(cost[sd], 9), round(abs(target[sd]), 9), sd) for sd in options}
-        else:
-            key = {sd: (round(excess[sd], 9), round(cost[sd], 9), sd) for sd in (-1, 1)}
-        side = min(key, key=lambda sd: key[sd])
+    side, anchor = _choose_side(memory, cfg, group, ahead, l_h, first, target, excess, cost)
     any_feasible = feasible[-1] or feasible[1]
     offset = float(np.clip(target[side], -limit, limit))
     memory.side, memory.lateral, memory.ahead = side, float(l_h[anchor]), float(ahead[anchor])
@@ -352,3 +313,70 @@ def plan_detour(
         blockers=int(group.sum()),
         lateral=float(e_robot),
     )
+
+
+def _standing_ahead(
+    obs: dict[str, np.ndarray], line: _Polyline, cfg: DetourConfig, clearance: float, dt: float
+) -> tuple[float, float, np.ndarray, np.ndarray] | None:
+    """``(s_robot, e_robot, ahead, lateral)`` of the people standing on the path ahead.
+
+    The robot's arclength and lateral offset on the path, and each blocking person's
+    arclength ahead of the robot and lateral offset; ``None`` when nobody blocks.
+    """
+    pos, speed = observed_speeds(obs, dt)
+    if pos.shape[0] == 0:
+        return None
+    (s_robot,), (e_robot,) = project(np.zeros((1, 2)), line)
+    s_h, l_h = project(pos, line)
+    ahead = s_h - s_robot
+    block = (
+        (speed <= cfg.standing_speed)
+        & (np.abs(l_h) < clearance)
+        & (ahead >= -cfg.behind)
+        & (ahead <= cfg.lookahead)
+    )
+    if not block.any():
+        return None
+    return float(s_robot), float(e_robot), ahead[block], l_h[block]
+
+
+def _choose_side(
+    memory: DetourMemory,
+    cfg: DetourConfig,
+    group: np.ndarray,
+    ahead: np.ndarray,
+    l_h: np.ndarray,
+    first: int,
+    target: dict[int, float],
+    excess: dict[int, float],
+    cost: dict[int, float],
+) -> tuple[int, int]:
+    """``(side, anchor)``: the side to pass the group on, and the person it is anchored to."""
+    feasible = {sd: excess[sd] == 0.0 for sd in target}
+    # The group passed at the last step, if one of its people is still in this one.
+    match = (
+        np.flatnonzero(
+            group
+            & (np.abs(l_h - memory.lateral) <= cfg.same_group)
+            & (ahead <= memory.ahead + cfg.same_group)
+        )
+        if memory.side != 0
+        else np.zeros(0, dtype=np.int64)
+    )
+    if match.size:
+        anchor = int(match[np.argmin(np.abs(l_h[match] - memory.lateral))])
+        side = memory.side
+        # Switch only to a feasible side that is clearly cheaper, or away from a side that
+        # became infeasible by more than the hysteresis (a little short of room, the robot
+        # squeezes by under the CVMM check rather than crossing between people).
+        other_better = feasible[-side] and cost[-side] + cfg.hysteresis < cost[side]
+        if other_better or (feasible[-side] and excess[side] > cfg.hysteresis):
+            side = -side
+        return side, anchor
+    options = [sd for sd in (-1, 1) if feasible[sd]]
+    if options:
+        # Cheapest lateral travel; then more room to spare; then right (backup order).
+        key = {sd: (round(cost[sd], 9), round(abs(target[sd]), 9), sd) for sd in options}
+    else:
+        key = {sd: (round(excess[sd], 9), round(cost[sd], 9), sd) for sd in (-1, 1)}
+    return min(key, key=lambda sd: key[sd]), first

@@ -235,6 +235,7 @@ def _policy_bytes() -> bytes:
         return Path(final).read_bytes()
 
 
+@pytest.mark.filterwarnings("error")  # a damaged file is one line: no torch warning
 @_budgets
 @given(
     flips=st.lists(st.tuples(st.floats(0, 1), st.integers(1, 255)), min_size=1, max_size=20),

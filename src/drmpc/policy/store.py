@@ -12,6 +12,7 @@ file can write a matching digest.
 from __future__ import annotations
 
 import hashlib
+import warnings
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -111,7 +112,11 @@ def load_checkpoint(path: str | Path, kind: str | None = None) -> dict[str, Any]
     if not p.is_file():
         raise CheckpointError(f"checkpoint {p} does not exist")
     try:
-        data = torch.load(p, map_location="cpu", weights_only=True)
+        # A damaged file can make torch warn (an odd pickle protocol) before it fails or
+        # loads; the outcome is reported in one line below, so its warnings stay quiet.
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            data = torch.load(p, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises many types for corrupt files
         # torch's own message for a non-checkpoint suggests weights_only=False: never do that.
         raise CheckpointError(

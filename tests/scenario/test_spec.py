@@ -363,3 +363,18 @@ def test_a_replay_file_that_is_not_a_log_is_named_but_never_quoted(tmp_path: pat
     with pytest.raises(ValueError) as err:
         PathCrowdEnv(scenario=spec).reset(seed=0)
     assert str(secret) in str(err.value) and "root" not in str(err.value).replace(str(secret), "")
+
+
+def test_keys_and_paths_with_control_characters_stay_on_one_line(tmp_path: pathlib.Path) -> None:
+    f = tmp_path / "keys.yaml"
+    for text in (
+        'path: [[0, 0], [1, 0]]\nhumans: {"a\\nb": 1}\n',
+        '"a\\nb": 1\npath: [[0, 0], [1, 0]]\n',
+        'path: [[0, 0], [1, 0]]\nhumans: {model: replay, replay: "no\\nsuch"}\n',
+    ):
+        f.write_text(text)
+        with pytest.raises(ScenarioError) as err:
+            load_scenario(str(f))
+        message = str(err.value)
+        assert "\n" not in message
+        assert "a\\nb" in message or "no\\nsuch" in message  # shown escaped

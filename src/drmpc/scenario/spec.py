@@ -360,6 +360,14 @@ def load_scenario(name_or_path: str | os.PathLike[str]) -> ScenarioSpec:
     _unknown_name(text)
 
 
+def _key(key: Any) -> str:
+    """A mapping key as it can be shown in a one-line message (quoted if it needs it)."""
+    text = str(key)
+    if isinstance(key, str) and text.isprintable() and len(text) <= 40:
+        return text
+    return _show(key)
+
+
 def _show(value: Any) -> str:
     """Render a value on one short line for an error message."""
     text = repr(value)
@@ -383,7 +391,7 @@ class _Checker:
                 close = difflib.get_close_matches(str(key), allowed, n=1)
                 hint = f"; did you mean {close[0]!r}?" if close else ""
                 self.fail(
-                    f"{prefix}{key}",
+                    f"{prefix}{_key(key)}",
                     f"unknown key{hint} (valid keys: {', '.join(allowed)})",
                 )
 
@@ -393,7 +401,7 @@ class _Checker:
             self.fail(where, "number must be finite", value)
         if isinstance(value, Mapping):
             for k, v in value.items():
-                self.finite(v, f"{where}.{k}" if where else str(k))
+                self.finite(v, f"{where}.{_key(k)}" if where else _key(k))
         elif isinstance(value, list):
             for i, v in enumerate(value):
                 self.finite(v, f"{where}[{i}]")
@@ -489,7 +497,7 @@ class _Checker:
             return builtin_log(value)
         self.fail(
             "humans.replay",
-            f"file not found: {file} (built-in logs: {', '.join(BUILTIN_LOGS)})",
+            f"file not found: {_key(str(file))} (built-in logs: {', '.join(BUILTIN_LOGS)})",
             value,
         )
 

@@ -242,13 +242,9 @@ def _policy_bytes() -> bytes:
     cut=st.none() | st.floats(0, 1),
 )
 def test_checkpoints(tmp_path, flips, cut):
-    raw = bytearray(_policy_bytes())
-    for where, mask in flips:
-        raw[int(where * (len(raw) - 1))] ^= mask
-    if cut is not None:
-        raw = raw[: int(cut * len(raw))]
+    raw = _damaged(_policy_bytes(), flips, cut)
     f = tmp_path / "fuzz.pt"
-    f.write_bytes(bytes(raw))
+    f.write_bytes(raw)
     try:
         policy = load_policy_checkpoint(str(f))
     except CheckpointError as exc:
@@ -261,18 +257,26 @@ def test_checkpoints(tmp_path, flips, cut):
 
 @cache
 def _log_bytes() -> bytes:
-    buf = Path(__file__).parent / ".fuzz-log.mcap"
+    import tempfile
+
     obs = {
         "path": np.zeros((26, 4), np.float32),
         "human_lengths": np.zeros(6, np.int64),
     }
-    try:
+    with tempfile.TemporaryDirectory() as d:
+        buf = Path(d) / "log.mcap"
         with ExperienceLogWriter(buf, chunk_size=512) as log:
             for i in range(12):
                 log.log_transition(0.25 * (i + 1), obs, [0.5, 0.0], -0.2, obs, i == 11)
         return buf.read_bytes()
-    finally:
-        buf.unlink(missing_ok=True)
+
+
+def _damaged(data: bytes, flips: list[tuple[float, int]], cut: float | None) -> bytes:
+    """``data`` with the bytes at the given fractions of its length XOR-ed, then cut."""
+    raw = bytearray(data)
+    for where, mask in flips:
+        raw[int(where * (len(raw) - 1))] ^= mask
+    return bytes(raw if cut is None else raw[: int(cut * len(raw))])
 
 
 @_budgets
@@ -281,13 +285,9 @@ def _log_bytes() -> bytes:
     cut=st.none() | st.floats(0, 1),
 )
 def test_experience_logs(tmp_path, flips, cut):
-    raw = bytearray(_log_bytes())
-    for where, mask in flips:
-        raw[int(where * (len(raw) - 1))] ^= mask
-    if cut is not None:
-        raw = raw[: int(cut * len(raw))]
+    raw = _damaged(_log_bytes(), flips, cut)
     f = tmp_path / "fuzz.mcap"
-    f.write_bytes(bytes(raw))
+    f.write_bytes(raw)
     try:
         transitions = load_transitions(f)
     except ValueError as exc:

@@ -305,6 +305,24 @@ class DRMPCConfig:
         return max(self.exploration_std_min, std)
 
 
+_LOG_STD_BOUNDS: Mapping[str, Bound] = {
+    "log_std_min": finite(100.0),
+    "log_std_max": finite(100.0),
+}
+"""Ranges of the log-std clamps of the baselines' tanh-Gaussian heads."""
+
+
+def _check_gaussian_head(cfg: NaiveDRLConfig | ResidualDRLConfig) -> None:
+    """The ranges of ``cfg``, and a log-std clamp whose lower end is below its upper end."""
+    check_bounds(cfg)
+    require(
+        cfg,
+        cfg.log_std_min < cfg.log_std_max,
+        "log_std_min",
+        f"must be below log_std_max = {cfg.log_std_max}",
+    )
+
+
 @dataclass(frozen=True)
 class NaiveDRLConfig:
     """The naive DRL baseline: a tanh-Gaussian over the whole action space (paper VI-B).
@@ -317,19 +335,10 @@ class NaiveDRLConfig:
     log_std_min: float = -20.0
     log_std_max: float = 2.0
 
-    BOUNDS: ClassVar[Mapping[str, Bound]] = {
-        "log_std_min": finite(100.0),
-        "log_std_max": finite(100.0),
-    }
+    BOUNDS: ClassVar[Mapping[str, Bound]] = _LOG_STD_BOUNDS
 
     def __post_init__(self) -> None:
-        check_bounds(self)
-        require(
-            self,
-            self.log_std_min < self.log_std_max,
-            "log_std_min",
-            f"must be below log_std_max = {self.log_std_max}",
-        )
+        _check_gaussian_head(self)
 
 
 @dataclass(frozen=True)
@@ -351,15 +360,8 @@ class ResidualDRLConfig:
     BOUNDS: ClassVar[Mapping[str, Bound]] = {
         "v_range": positive(100.0),
         "w_range": positive(100.0),
-        "log_std_min": finite(100.0),
-        "log_std_max": finite(100.0),
+        **_LOG_STD_BOUNDS,
     }
 
     def __post_init__(self) -> None:
-        check_bounds(self)
-        require(
-            self,
-            self.log_std_min < self.log_std_max,
-            "log_std_min",
-            f"must be below log_std_max = {self.log_std_max}",
-        )
+        _check_gaussian_head(self)

@@ -84,3 +84,56 @@ def test_refitting_moves_only_the_critics(run):
     assert torch.equal(temps, agent.learner.log_temp_alpha.detach())
     after = agent.learner.critics.state_dict()
     assert any(not torch.equal(v, after[k]) for k, v in critics.items())
+
+
+def test_replicates_perturb_the_world_but_not_the_first_sample(run):
+    agent, cfg, _ = load_training_agent(run)
+    plain = departure_check(agent, cfg, episodes=2, horizon=15, every=1, max_states=4)
+    reps = departure_check(
+        agent, cfg, episodes=2, horizon=15, every=1, max_states=4, replicates=3, jitter=0.05
+    )
+    again = departure_check(
+        agent, cfg, episodes=2, horizon=15, every=1, max_states=4, replicates=3, jitter=0.05
+    )
+    assert reps == again  # the perturbed worlds are seeded
+    assert [s.realised for s in reps] == [s.realised for s in plain]
+    assert all(len(s.replicates) == 2 and s.samples.shape == (3,) for s in reps)
+    # 5 cm moves people enough to change what a 15-step branch returns somewhere
+    assert any(r != s.realised for s in reps for r in s.replicates)
+    summary = summarise_departures(reps)
+    assert summary["predictability"]["replicates"] == 3
+    assert "predictability" not in summarise_departures(plain)
+
+
+def test_one_perturbation_is_one_world(run):
+    from drmpc.env.crowd_env import PathCrowdEnv
+    from drmpc.env.snapshot import restore, snapshot
+    from drmpc.eval.departure_check import perturb_world
+
+    _, cfg, _ = load_training_agent(run)
+    env = PathCrowdEnv(cfg.train.scenario, cfg.env)
+    env.reset(seed=3)
+    state = snapshot(env)
+    worlds = []
+    for seed in (7, 7, 8):
+        perturb_world(env, seed, 0.02)
+        worlds.append((env.humans.positions.copy(), env.np_random.random()))
+        restore(env, state)
+    assert np.array_equal(worlds[0][0], worlds[1][0]) and worlds[0][1] == worlds[1][1]
+    assert not np.array_equal(worlds[0][0], worlds[2][0]) and worlds[0][1] != worlds[2][1]
+
+
+def test_predictability_recovers_a_known_split():
+    from drmpc.eval.departure_check import predictability
+
+    rng = np.random.default_rng(0)
+    truth = rng.normal(0.0, 2.0, 400)  # between-state std 2
+    samples = [t + rng.normal(0.0, 1.0, 8) for t in truth]  # within-state std 1
+    out = predictability(truth, samples)
+    assert out["within_std"] == pytest.approx(1.0, abs=0.05)
+    assert out["between_std"] == pytest.approx(2.0, abs=0.2)
+    assert out["intraclass_correlation"] == pytest.approx(0.8, abs=0.03)
+    assert out["correlation_with_mean"] > 0.95  # the truth tracks the state means
+    pure_noise = predictability(truth, [rng.normal(0.0, 1.0, 8) for _ in truth])
+    assert pure_noise["intraclass_correlation"] < 0.05
+    assert abs(pure_noise["correlation_with_mean"]) < 0.15

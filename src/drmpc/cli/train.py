@@ -184,6 +184,10 @@ def cmd_departures(args: argparse.Namespace) -> int:
         raise CLIError(f"--horizon must be in [1, 10,000], got {args.horizon}")
     if not (Path(args.run) / "config.json").is_file():
         raise CLIError(f"{args.run} is not a run folder (no config.json)")
+    if not 1 <= args.replicates <= 1_000:
+        raise CLIError(f"--replicates must be in [1, 1,000], got {args.replicates}")
+    if not 0 <= args.jitter <= 1.0:
+        raise CLIError(f"--jitter must be in [0, 1] metres, got {args.jitter}")
     if not 0 <= args.refit_critic <= 10**7:
         raise CLIError(f"--refit-critic must be in [0, 10,000,000], got {args.refit_critic}")
     agent, cfg, buffer = load_training_agent(args.run, with_buffer=args.refit_critic > 0)
@@ -191,7 +195,14 @@ def cmd_departures(args: argparse.Namespace) -> int:
         eprint(f"training the critics {args.refit_critic:,} more updates on the run's buffer")
         refit_critics(agent, cfg, buffer, args.refit_critic, args.seed)
     samples = departure_check(
-        agent, cfg, args.episodes, args.seed, args.horizon, max_states=args.states
+        agent,
+        cfg,
+        args.episodes,
+        args.seed,
+        args.horizon,
+        max_states=args.states,
+        replicates=args.replicates,
+        jitter=args.jitter,
     )
     summary = summarise_departures(samples)
     if args.json:
@@ -209,6 +220,17 @@ def cmd_departures(args: argparse.Namespace) -> int:
         )
     if "correlation" in summary:
         print(f"correlation of predicted and realised advantage: {summary['correlation']:+.2f}")
+    pr = summary.get("predictability")
+    if pr:
+        print(
+            f"over {pr['replicates']} perturbed worlds per state: within-state std "
+            f"{pr['within_std']:.2f}, between-state std {pr['between_std']:.2f}, so a state "
+            f"decides {pr['intraclass_correlation']:.0%} of a sample's variance (best possible "
+            f"correlation with one sample {pr['ceiling_correlation']:+.2f})"
+        )
+        if "correlation_with_mean" in pr:
+            r = pr["correlation_with_mean"]
+            print(f"correlation of predicted and mean advantage: {r:+.2f}")
     return 0
 
 
@@ -234,6 +256,21 @@ def add_departures_parser(sub: Any) -> None:
         metavar="N",
         help="first train the critics N more updates on the run's buffer, the policy fixed "
         "(does more training on the same data make the critic's advantages right?)",
+    )
+    dp.add_argument(
+        "--replicates",
+        type=int,
+        default=1,
+        metavar="K",
+        help="paired samples per state, K - 1 of them in perturbed worlds (world's random "
+        "stream reseeded, people moved by --jitter): how much of a sample the state decides",
+    )
+    dp.add_argument(
+        "--jitter",
+        type=float,
+        default=0.01,
+        metavar="M",
+        help="std of the perturbed worlds' position offsets, metres (default 0.01)",
     )
     dp.add_argument("--json", action="store_true", help="print one JSON object")
     dp.set_defaults(func=cmd_departures)

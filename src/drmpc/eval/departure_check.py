@@ -19,6 +19,17 @@ loss (issue: learning must pay).
 Returns are plain (no entropy bonus); the soft Q also holds the discounted bonus of later
 states, which is nearly the same in both branches because both follow the same policy after
 the first step.
+
+**Replicates** ask how much of one paired sample the state can predict at all. With
+``replicates=K`` the pair is run K times from the same state: once as it is, and K - 1 times
+in a perturbed world (the world's random stream reseeded, so people who reach their goals
+draw new ones, and every walking person moved by ``jitter`` metres, below what perception
+resolves), both branches of a pair in the same perturbed world. The split of the samples'
+variance into a between-state part (the advantage the state determines) and a within-state
+part (what hidden goals and the crowd's sensitivity decide) gives the intraclass
+correlation; its square root is the highest correlation that any function of the state, a
+perfect critic included, can reach with a single sample, and the critic is also compared
+with each state's mean over its replicates.
 """
 
 from __future__ import annotations
@@ -56,12 +67,20 @@ class DepartureSample:
         realised: G_depart - G_stay, the paired discounted returns.
         nearest: edge distance to the nearest observed person, metres (inf with nobody).
         departure: the largest component of |a - a_MPC|.
+        replicates: the paired differences of the perturbed worlds (empty without
+            replicates); ``realised`` is the unperturbed one.
     """
 
     predicted: float
     realised: float
     nearest: float
     departure: float
+    replicates: tuple[float, ...] = ()
+
+    @property
+    def samples(self) -> np.ndarray:
+        """Every paired difference of this state, the unperturbed one first."""
+        return np.array((self.realised, *self.replicates))
 
 
 def load_training_agent(
@@ -144,6 +163,37 @@ def _rollout(
     return total
 
 
+def perturb_world(env: PathCrowdEnv, seed: int, jitter: float) -> None:
+    """Reseed the world's random stream and jitter the walking people (see the module doc).
+
+    The same ``seed`` on the same state gives the same world, so both branches of a pair
+    see one perturbation.
+    """
+    rng = np.random.default_rng(seed)
+    env.np_random.bit_generator.state = np.random.PCG64(rng.integers(2**63)).state
+    if jitter > 0:
+        env.humans.jitter(rng, jitter)
+
+
+def _paired(
+    env: PathCrowdEnv,
+    agent: Agent,
+    actions: tuple[np.ndarray, np.ndarray],
+    horizon: int,
+    discount: float,
+    perturbation: tuple[int, float] | None,
+) -> float:
+    """G(first action) - G(second action) from the env's state, which is left as found."""
+    state = snapshot(env)
+    returns = []
+    for first in actions:
+        if perturbation is not None:
+            perturb_world(env, *perturbation)
+        returns.append(_rollout(env, agent, first, horizon, discount))
+        restore(env, state)
+    return returns[0] - returns[1]
+
+
 def _nearest(obs: Observation, radii: float) -> float:
     """Edge distance to the nearest observed person (slot 0; histories oldest first)."""
     n = int(obs["human_lengths"][0])
@@ -160,6 +210,8 @@ def departure_check(
     horizon: int = 60,
     every: int = 3,
     max_states: int = 150,
+    replicates: int = 1,
+    jitter: float = 0.01,
 ) -> list[DepartureSample]:
     """Paired depart/stay branches at the states where the policy departs from a_MPC.
 
@@ -171,6 +223,9 @@ def departure_check(
         horizon: steps per branch (gamma ** 60 = 0.05 at the paper's 0.95).
         every: a departing state is branched every ``every``-th step at most.
         max_states: stop after this many branched states.
+        replicates: paired samples per state, the first in the world as it is, the others
+            perturbed (see the module doc).
+        jitter: standard deviation of the perturbed worlds' position offsets, metres.
     """
     discount = cfg.agent.dsac.discount
     env = PathCrowdEnv(cfg.train.scenario, cfg.env)
@@ -187,14 +242,19 @@ def departure_check(
             if departure > DEPART_TOLERANCE and since >= every:
                 since = 0
                 q = _q(agent, obs, np.stack([action, mpc]))
-                state = snapshot(env)
-                g_depart = _rollout(env, agent, action, horizon, discount)
-                restore(env, state)
-                g_stay = _rollout(env, agent, mpc, horizon, discount)
-                restore(env, state)
+                pair = (action, mpc)
+                diffs = [
+                    _paired(env, agent, pair, horizon, discount, None if k == 0 else (
+                        seed * 1_000_003 + len(samples) * 1_009 + k, jitter))
+                    for k in range(replicates)
+                ]  # fmt: skip
                 samples.append(
                     DepartureSample(
-                        float(q[0] - q[1]), g_depart - g_stay, _nearest(obs, radii), departure
+                        float(q[0] - q[1]),
+                        diffs[0],
+                        _nearest(obs, radii),
+                        departure,
+                        tuple(diffs[1:]),
                     )
                 )
             obs, _r, terminated, truncated, _info = env.step(action)
@@ -235,4 +295,38 @@ def summarise_departures(samples: list[DepartureSample]) -> dict[str, Any]:
         out[name] = stats(band == name)
     if len(samples) > 2 and pred.std() > 0 and real.std() > 0:
         out["correlation"] = float(np.corrcoef(pred, real)[0, 1])
+    if len(samples) > 2 and all(x.replicates for x in samples):
+        out["predictability"] = predictability(pred, [x.samples for x in samples])
+    return out
+
+
+def predictability(predicted: np.ndarray, per_state: list[np.ndarray]) -> dict[str, Any]:
+    """How much of one paired sample its state decides, and how the critic tracks that part.
+
+    One-way random-effects split of the samples (each state's replicates a group): the
+    within-state variance, the between-state variance of the state's true mean advantage
+    (the spread of the group means less the part their own noise explains), their
+    intraclass correlation and its square root, the ceiling on any state function's
+    correlation with a single sample.
+    """
+    k = min(len(x) for x in per_state)
+    x = np.stack([s[:k] for s in per_state])  # equal replicates per state
+    means = x.mean(axis=1)
+    within = float(x.var(axis=1, ddof=1).mean())
+    between = max(float(means.var(ddof=1)) - within / k, 0.0)
+    icc = between / (between + within) if between + within > 0 else 0.0
+    se = np.sqrt(x.var(axis=1, ddof=1) / k)
+    out: dict[str, Any] = {
+        "replicates": k,
+        "within_std": math.sqrt(within),
+        "between_std": math.sqrt(between),
+        "intraclass_correlation": icc,
+        "ceiling_correlation": math.sqrt(icc),
+        "mean_pays": float((means > 0).mean()),
+        "mean_pays_surely": float((means - 1.96 * se > 0).mean()),
+        "mean_costs_surely": float((means + 1.96 * se < 0).mean()),
+        "sign_agrees_with_mean": float((np.sign(predicted) == np.sign(means)).mean()),
+    }
+    if predicted.std() > 0 and means.std() > 0:
+        out["correlation_with_mean"] = float(np.corrcoef(predicted, means)[0, 1])
     return out

@@ -93,6 +93,15 @@ class HumanModel(ABC):
         """
         return False
 
+    def jitter(self, rng: np.random.Generator, std: float) -> None:
+        """Move every walking human by a normal offset of ``std`` metres per axis.
+
+        A diagnostic perturbation (how sensitive is the future to where people are, to
+        within perception's precision?); models whose people do not walk on their own
+        (replayed, standing) keep them where they are.
+        """
+        return None
+
     @abstractmethod
     def advance(self, velocities: FloatArray, dt: float) -> None:
         """Move the humans with ``velocities`` for ``dt`` and update goals / entries."""

@@ -273,6 +273,11 @@ class MixtureHumans(HumanModel):
         cf[: m.num_slots] = plan.counterfactual
         return HumanPlan(v, cf)
 
+    def jitter(self, rng: np.random.Generator, std: float) -> None:
+        """Jitter the drawn crowd."""
+        self._models[self._current].jitter(rng, std)
+        self._sync()
+
     def advance(self, velocities: FloatArray, dt: float) -> None:
         """Move the drawn crowd (its rows of ``velocities``)."""
         m = self._models[self._current]

@@ -339,6 +339,10 @@ class RoamingHumans(HumanModel):
             for i in np.flatnonzero(reached):
                 self._goals[i] = self.rules.next_goal(self._rng, self._pos[i], self.static)
 
+    def jitter(self, rng: np.random.Generator, std: float) -> None:
+        """Offset the roaming humans by normal noise of ``std`` metres (static ones stay)."""
+        self._pos[: self.count] += rng.normal(0.0, std, (self.count, 2))
+
     def _on_reset(self) -> None:
         """Run after spawning, before the warm start (e.g. to size the robot agent)."""
 

@@ -102,6 +102,7 @@ def test_replicates_perturb_the_world_but_not_the_first_sample(run):
     assert any(r != s.realised for s in reps for r in s.replicates)
     summary = summarise_departures(reps)
     assert summary["predictability"]["replicates"] == 3
+    assert "predictability" not in summary["all"]
     assert "predictability" not in summarise_departures(plain)
 
 

@@ -273,13 +273,21 @@ def summarise_departures(samples: list[DepartureSample]) -> dict[str, Any]:
     real = np.array([x.realised for x in samples])
     near = np.array([x.nearest for x in samples])
 
+    replicated = all(x.replicates for x in samples)
+
     def stats(mask: np.ndarray) -> dict[str, Any]:
         n = int(mask.sum())
         if n == 0:
             return {"states": 0}
         p, r = pred[mask], real[mask]
         half = 1.96 * float(r.std(ddof=1)) / math.sqrt(n) if n > 1 else None
+        extra: dict[str, Any] = {}
+        if replicated and n > 2:
+            extra["predictability"] = predictability(
+                p, [x.samples for x, m in zip(samples, mask, strict=True) if m]
+            )
         return {
+            **extra,
             "states": n,
             "predicted": float(p.mean()),
             "realised": float(r.mean()),
@@ -295,8 +303,8 @@ def summarise_departures(samples: list[DepartureSample]) -> dict[str, Any]:
         out[name] = stats(band == name)
     if len(samples) > 2 and pred.std() > 0 and real.std() > 0:
         out["correlation"] = float(np.corrcoef(pred, real)[0, 1])
-    if len(samples) > 2 and all(x.replicates for x in samples):
-        out["predictability"] = predictability(pred, [x.samples for x in samples])
+    if "predictability" in out["all"]:
+        out["predictability"] = out["all"].pop("predictability")
     return out
 
 

@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+import torch
 
 from drmpc.cli import main
 from drmpc.eval.departure_check import (
@@ -138,3 +139,23 @@ def test_predictability_recovers_a_known_split():
     pure_noise = predictability(truth, [rng.normal(0.0, 1.0, 8) for _ in truth])
     assert pure_noise["intraclass_correlation"] < 0.05
     assert abs(pure_noise["correlation_with_mean"]) < 0.15
+
+
+def test_a_fresh_refit_starts_from_new_critics_and_fits_the_plain_td_error(run):
+    from drmpc.eval.departure_check import refit_critics
+
+    agent, cfg, buffer = load_training_agent(run, with_buffer=True)
+    assert buffer is not None
+    old = {k: v.clone() for k, v in agent.learner.critics.state_dict().items()}
+    refit_critics(agent, cfg, buffer, updates=0, fresh=True, critic_lr=1e-3, q_clip=False)
+    new = agent.learner.critics.state_dict()
+    assert all(not torch.equal(v, new[k]) for k, v in old.items() if v.numel() > 1)
+    target = agent.learner.target_critics.state_dict()
+    assert all(torch.equal(v, target[k]) for k, v in new.items())
+    assert agent.learner.config.q_clip is None
+    assert {g["lr"] for g in agent.learner.critic_optimizer.param_groups} == {1e-3}
+
+
+def test_refit_options_need_a_refit(run, capsys):
+    assert main(["departures", str(run), "--refit-fresh"]) == 2
+    assert "need --refit-critic N" in capsys.readouterr().err

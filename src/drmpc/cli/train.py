@@ -190,10 +190,25 @@ def cmd_departures(args: argparse.Namespace) -> int:
         raise CLIError(f"--jitter must be in [0, 1] metres, got {args.jitter}")
     if not 0 <= args.refit_critic <= 10**7:
         raise CLIError(f"--refit-critic must be in [0, 10,000,000], got {args.refit_critic}")
+    if args.refit_lr is not None and not 0 < args.refit_lr <= 1.0:
+        raise CLIError(f"--refit-lr must be in (0, 1], got {args.refit_lr}")
+    if (args.refit_fresh or args.refit_lr is not None or args.refit_no_q_clip) and not (
+        args.refit_critic
+    ):
+        raise CLIError("--refit-fresh, --refit-lr and --refit-no-q-clip need --refit-critic N")
     agent, cfg, buffer = load_training_agent(args.run, with_buffer=args.refit_critic > 0)
     if buffer is not None:
         eprint(f"training the critics {args.refit_critic:,} more updates on the run's buffer")
-        refit_critics(agent, cfg, buffer, args.refit_critic, args.seed)
+        refit_critics(
+            agent,
+            cfg,
+            buffer,
+            args.refit_critic,
+            args.seed,
+            fresh=args.refit_fresh,
+            critic_lr=args.refit_lr,
+            q_clip=not args.refit_no_q_clip,
+        )
     samples = departure_check(
         agent,
         cfg,
@@ -256,6 +271,23 @@ def add_departures_parser(sub: Any) -> None:
         metavar="N",
         help="first train the critics N more updates on the run's buffer, the policy fixed "
         "(does more training on the same data make the critic's advantages right?)",
+    )
+    dp.add_argument(
+        "--refit-fresh",
+        action="store_true",
+        help="with --refit-critic: fit newly initialised critics instead of the run's",
+    )
+    dp.add_argument(
+        "--refit-lr",
+        type=float,
+        default=None,
+        metavar="X",
+        help="with --refit-critic: the critics' learning rate (default the run's)",
+    )
+    dp.add_argument(
+        "--refit-no-q-clip",
+        action="store_true",
+        help="with --refit-critic: the plain squared TD error instead of the run's Q-clip",
     )
     dp.add_argument(
         "--replicates",

@@ -34,6 +34,7 @@ with each state's mean over its replicates.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from dataclasses import dataclass
@@ -48,7 +49,7 @@ from drmpc.env.crowd_env import PathCrowdEnv
 from drmpc.env.snapshot import restore, snapshot
 from drmpc.eval.runner import DISTANCE_BANDS, distance_band, evaluation_seeds
 from drmpc.obs.builder import Observation
-from drmpc.policy.networks import obs_to_tensors, prepare_inputs
+from drmpc.policy.networks import DRMPCCritic, obs_to_tensors, prepare_inputs
 from drmpc.rl.agents import Agent
 from drmpc.rl.buffer import ReplayBuffer
 from drmpc.rl.trainer import ExperimentConfig
@@ -113,7 +114,14 @@ def load_training_agent(
 
 
 def refit_critics(
-    agent: Agent, cfg: ExperimentConfig, buffer: ReplayBuffer, updates: int, seed: int = 0
+    agent: Agent,
+    cfg: ExperimentConfig,
+    buffer: ReplayBuffer,
+    updates: int,
+    seed: int = 0,
+    fresh: bool = False,
+    critic_lr: float | None = None,
+    q_clip: bool = True,
 ) -> dict[str, float]:
     """Train the critics further on the run's buffer with the policy held fixed.
 
@@ -122,10 +130,28 @@ def refit_critics(
     a departure check before and after tells a critic that lacks training (its advantages
     improve with more updates on the same data) from one the data cannot teach.
 
+    Args:
+        fresh: start from newly initialised critics (and targets, and optimiser state)
+            instead of the run's: a critic that never shaped the policy, so the policy's
+            departures were not chosen where its errors are optimistic.
+        critic_lr: the critics' learning rate (default the run's).
+        q_clip: keep the run's Q-clip; ``False`` fits the plain squared TD error.
+
     Returns:
         The metrics of the last update.
     """
     learner = agent.learner
+    if fresh:
+        torch.manual_seed(seed)
+        new = DRMPCCritic(cfg.env.obs, cfg.agent.network, learner.critics.num_critics)
+        learner.critics.load_state_dict(new.state_dict())
+        learner.target_critics.load_state_dict(new.state_dict())
+        learner.critic_optimizer.state.clear()
+    if critic_lr is not None:
+        for group in learner.critic_optimizer.param_groups:
+            group["lr"] = critic_lr
+    if not q_clip:
+        learner.config = dataclasses.replace(learner.config, q_clip=None)
     for opt in (learner.actor_optimizer, learner.temperature_optimizer):
         for group in opt.param_groups:
             group["lr"] = 0.0  # AdamW's decoupled weight decay is scaled by lr too

@@ -159,3 +159,23 @@ def test_a_fresh_refit_starts_from_new_critics_and_fits_the_plain_td_error(run):
 def test_refit_options_need_a_refit(run, capsys):
     assert main(["departures", str(run), "--refit-fresh"]) == 2
     assert "need --refit-critic N" in capsys.readouterr().err
+
+
+def test_a_critic_fitted_to_paired_samples_learns_them(run):
+    from drmpc.eval.advantage_fit import fit_advantage
+
+    agent, cfg, _ = load_training_agent(run)
+    samples = departure_check(
+        agent, cfg, episodes=2, horizon=10, every=1, max_states=12, keep_inputs=True
+    )
+    assert all(x.inputs is not None for x in samples)
+    actor = {k: v.clone() for k, v in agent.actor.state_dict().items()}
+    fit = fit_advantage(agent, cfg, samples, epochs=150, lr=3e-3, batch_size=12)
+    assert fit["fit_explained"] > 0.5  # 12 samples: a fitted critic can learn them by heart
+    assert all(torch.equal(v, agent.actor.state_dict()[k]) for k, v in actor.items())
+    again = departure_check(agent, cfg, episodes=2, horizon=10, every=1, max_states=12)
+    fitted = np.array([x.predicted for x in again])
+    realised = np.array([x.realised for x in samples])
+    assert np.corrcoef(fitted, realised)[0, 1] > 0.7  # the check reads the fitted critic
+    with pytest.raises(ValueError, match="keep_inputs"):
+        fit_advantage(agent, cfg, again)

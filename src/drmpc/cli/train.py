@@ -164,6 +164,10 @@ def add_parser(sub: Any, with_train_options: bool, show_all: bool) -> None:
     tr.set_defaults(func=cmd_train)
 
 
+FIT_SEED_OFFSET = 100_000
+"""The fitted critic's samples come from episodes this far from the check's seed."""
+
+
 def cmd_departures(args: argparse.Namespace) -> int:
     """``drmpc departures RUN``: does departing from a_MPC pay where the critic says so?"""
     from drmpc.core.files import dumps_json
@@ -196,7 +200,26 @@ def cmd_departures(args: argparse.Namespace) -> int:
         args.refit_critic
     ):
         raise CLIError("--refit-fresh, --refit-lr and --refit-no-q-clip need --refit-critic N")
+    if not 0 <= args.fit_advantage <= 10**6:
+        raise CLIError(f"--fit-advantage must be in [0, 1,000,000], got {args.fit_advantage}")
+    if args.fit_advantage and args.refit_critic:
+        raise CLIError("--fit-advantage and --refit-critic are two different critics: pick one")
     agent, cfg, buffer = load_training_agent(args.run, with_buffer=args.refit_critic > 0)
+    fit: dict[str, float] = {}
+    if args.fit_advantage:
+        from drmpc.eval.advantage_fit import fit_advantage
+
+        eprint(f"fitting new critics to {args.fit_advantage:,} paired samples of other episodes")
+        train = departure_check(
+            agent,
+            cfg,
+            episodes=10**4,
+            seed=args.seed + FIT_SEED_OFFSET,
+            horizon=args.horizon,
+            max_states=args.fit_advantage,
+            keep_inputs=True,
+        )
+        fit = {"fit_states": len(train), **fit_advantage(agent, cfg, train, seed=args.seed)}
     if buffer is not None:
         eprint(f"training the critics {args.refit_critic:,} more updates on the run's buffer")
         refit_critics(
@@ -220,6 +243,8 @@ def cmd_departures(args: argparse.Namespace) -> int:
         jitter=args.jitter,
     )
     summary = summarise_departures(samples)
+    if fit:
+        summary["fit"] = fit
     if args.json:
         print(dumps_json(summary))
         return 0
@@ -288,6 +313,14 @@ def add_departures_parser(sub: Any) -> None:
         "--refit-no-q-clip",
         action="store_true",
         help="with --refit-critic: the plain squared TD error instead of the run's Q-clip",
+    )
+    dp.add_argument(
+        "--fit-advantage",
+        type=int,
+        default=0,
+        metavar="N",
+        help="first fit new critics by regression to N paired depart/stay samples of other "
+        "episodes, then check them (can the network represent the advantage at all?)",
     )
     dp.add_argument(
         "--replicates",

@@ -37,7 +37,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -70,6 +70,8 @@ class DepartureSample:
         departure: the largest component of |a - a_MPC|.
         replicates: the paired differences of the perturbed worlds (empty without
             replicates); ``realised`` is the unperturbed one.
+        inputs: ``(observation, a, a_MPC)`` when asked for (``keep_inputs``), so that a
+            critic can be fitted to the samples (:mod:`drmpc.eval.advantage_fit`).
     """
 
     predicted: float
@@ -77,6 +79,9 @@ class DepartureSample:
     nearest: float
     departure: float
     replicates: tuple[float, ...] = ()
+    inputs: tuple[Observation, np.ndarray, np.ndarray] | None = field(
+        default=None, compare=False, repr=False
+    )
 
     @property
     def samples(self) -> np.ndarray:
@@ -238,6 +243,7 @@ def departure_check(
     max_states: int = 150,
     replicates: int = 1,
     jitter: float = 0.01,
+    keep_inputs: bool = False,
 ) -> list[DepartureSample]:
     """Paired depart/stay branches at the states where the policy departs from a_MPC.
 
@@ -252,6 +258,7 @@ def departure_check(
         replicates: paired samples per state, the first in the world as it is, the others
             perturbed (see the module doc).
         jitter: standard deviation of the perturbed worlds' position offsets, metres.
+        keep_inputs: keep each sample's observation and action pair in ``inputs``.
     """
     discount = cfg.agent.dsac.discount
     env = PathCrowdEnv(cfg.train.scenario, cfg.env)
@@ -281,6 +288,9 @@ def departure_check(
                         _nearest(obs, radii),
                         departure,
                         tuple(diffs[1:]),
+                        ({k: v.copy() for k, v in obs.items()}, action, mpc)
+                        if keep_inputs
+                        else None,
                     )
                 )
             obs, _r, terminated, truncated, _info = env.step(action)

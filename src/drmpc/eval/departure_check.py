@@ -52,6 +52,7 @@ from drmpc.obs.builder import Observation
 from drmpc.policy.networks import DRMPCCritic, obs_to_tensors, prepare_inputs
 from drmpc.rl.agents import Agent
 from drmpc.rl.buffer import ReplayBuffer
+from drmpc.rl.dsac import DSACConfig
 from drmpc.rl.trainer import ExperimentConfig
 from drmpc.rl.validate import load_resumable
 
@@ -136,6 +137,11 @@ def refit_critics(
     improve with more updates on the same data) from one the data cannot teach.
 
     Args:
+        agent: the run's agent; its critics (and their targets) are trained in place.
+        cfg: the run's config (batch size).
+        buffer: the run's replay buffer.
+        updates: critic updates.
+        seed: batch sampling (and a fresh critic's initialisation).
         fresh: start from newly initialised critics (and targets, and optimiser state)
             instead of the run's: a critic that never shaped the policy, so the policy's
             departures were not chosen where its errors are optimistic.
@@ -156,6 +162,8 @@ def refit_critics(
         for group in learner.critic_optimizer.param_groups:
             group["lr"] = critic_lr
     if not q_clip:
+        if not isinstance(learner.config, DSACConfig):
+            raise ValueError("the Q-clip is a DSAC setting; this learner has none")
         learner.config = dataclasses.replace(learner.config, q_clip=None)
     for opt in (learner.actor_optimizer, learner.temperature_optimizer):
         for group in opt.param_groups:
@@ -225,6 +233,13 @@ def _paired(
     return returns[0] - returns[1]
 
 
+def _inputs(
+    obs: Observation, action: np.ndarray, mpc: np.ndarray
+) -> tuple[Observation, np.ndarray, np.ndarray]:
+    # the environment reuses its observation arrays from step to step
+    return {k: v.copy() for k, v in obs.items()}, action.copy(), mpc.copy()
+
+
 def _nearest(obs: Observation, radii: float) -> float:
     """Edge distance to the nearest observed person (slot 0; histories oldest first)."""
     n = int(obs["human_lengths"][0])
@@ -288,9 +303,7 @@ def departure_check(
                         _nearest(obs, radii),
                         departure,
                         tuple(diffs[1:]),
-                        ({k: v.copy() for k, v in obs.items()}, action, mpc)
-                        if keep_inputs
-                        else None,
+                        _inputs(obs, action, mpc) if keep_inputs else None,
                     )
                 )
             obs, _r, terminated, truncated, _info = env.step(action)

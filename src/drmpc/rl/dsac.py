@@ -28,7 +28,9 @@ from torch.profiler import record_function
 
 from drmpc.policy.networks import (
     DRMPCActor,
+    DRMPCActorOutput,
     DRMPCCritic,
+    EncoderInputs,
     NaiveDRLActor,
     ResidualDRLActor,
     cat_inputs,
@@ -259,15 +261,57 @@ class DSACLearner:
         self.exploration_std = self.actor.config.exploration_std(data_step)
 
     def update(self, batch: TorchBatch) -> dict[str, float]:
-        """One DSAC update on a batch; returns scalar metrics under stable names."""
-        cfg = self.config
+        """One DSAC update on a batch; returns scalar metrics under stable names.
+
+        The steps run in the order of the module docstring, each in its own method; the order
+        is part of the result (the actor samples from ``self.generator`` in steps 1 and 3).
+        """
         s, s_next = prepare_inputs(batch.obs), prepare_inputs(batch.next_obs)
-        b = s.batch_size
         action = batch.executed_action  # the critics score what the robot did
         t_cat = self.log_temp_categorical.detach().exp()
         t_alpha = self.log_temp_alpha.detach().exp()
+        y, q_taken_target = self._td_target(batch, s, s_next, action, t_cat, t_alpha)
+        critic_loss, state, q_taken = self._critic_loss(s, action, y, q_taken_target)
+        out, q_cells, q_pi, actor_loss = self._actor_loss(s, state, t_cat, t_alpha)
+        temperature_loss = self._step(critic_loss, actor_loss, out)
+        self.updates += 1
+        cfg = self.config
+        if cfg.beta_decay_every > 0 and self.updates % cfg.beta_decay_every == 0:
+            with torch.no_grad():
+                self.actor.beta.mul_(cfg.beta_decay_factor)
+        with torch.no_grad():
+            return self._update_metrics(
+                {
+                    "loss/critic": critic_loss,
+                    "loss/actor": actor_loss,
+                    "loss/temperature": temperature_loss,
+                    "q/taken": q_taken.mean(),
+                    "q/target": y.mean(),
+                },
+                out,
+                q_cells,
+                q_pi,
+                q_taken,
+                t_cat,
+                t_alpha,
+            )
 
-        # 1. TD target y = r + gamma (1 - d) V(s')  (double average Q; Zhou et al.)
+    def _td_target(
+        self,
+        batch: TorchBatch,
+        s: EncoderInputs,
+        s_next: EncoderInputs,
+        action: Tensor,
+        t_cat: Tensor,
+        t_alpha: Tensor,
+    ) -> tuple[Tensor, Tensor]:
+        """Step 1: ``y = r + gamma (1 - d) V(s')`` (double average Q; Zhou et al.).
+
+        Returns:
+            ``(y, q_taken_target)``: the TD target ``(B,)`` and the target critics'
+            ``Q'(s, a_executed)`` ``(E, B, 1)``, which the Q-clip of step 2 needs.
+        """
+        b = s.batch_size
         with torch.no_grad(), record_function("dsac/target"):
             nxt = self.actor(s_next, exploration_std=self.exploration_std, generator=self.generator)
             target_state = self.target_critics.encode(cat_inputs(s, s_next))  # (E, 2B, h)
@@ -281,11 +325,21 @@ class DSACLearner:
                 nxt.alpha_log_prob,
                 t_cat,
                 t_alpha,
-                clipped=cfg.target_q == "min",
+                clipped=self.config.target_q == "min",
             )
-            y = losses.td_target(batch.reward, batch.terminated, v_next, cfg.discount)
+            y = losses.td_target(batch.reward, batch.terminated, v_next, self.config.discount)
+        return y, q_taken_target
 
-        # 2. critic loss on Q(s, a_executed), Q-clipped against the target critics
+    def _critic_loss(
+        self, s: EncoderInputs, action: Tensor, y: Tensor, q_taken_target: Tensor
+    ) -> tuple[Tensor, Tensor, Tensor]:
+        """Step 2: the loss on ``Q(s, a_executed)``, Q-clipped against the target critics.
+
+        Returns:
+            ``(loss, state, q_taken)``: the loss, the critics' encoding of ``s`` ``(E, B, h)``
+            (step 3 reuses it) and ``Q(s, a_executed)`` ``(E, B)``.
+        """
+        cfg = self.config
         with record_function("dsac/critic_forward"):
             state = self.critics.encode(s)  # (E, B, h)
             q_taken = self.critics.q_values(state, action[:, None]).squeeze(-1)  # (E, B)
@@ -294,18 +348,34 @@ class DSACLearner:
             else:
                 q_ref = q_taken_target.squeeze(-1)
                 critic_loss = losses.q_clip_loss(q_taken, q_ref, y, cfg.q_clip)
+        return critic_loss, state, q_taken
 
-        # 3. actor loss: the critics' heads on their (detached) encoding of s
+    def _actor_loss(
+        self, s: EncoderInputs, state: Tensor, t_cat: Tensor, t_alpha: Tensor
+    ) -> tuple[DRMPCActorOutput, Tensor, Tensor, Tensor]:
+        """Step 3: the actor loss, from the critics' heads on their detached encoding of s.
+
+        Returns:
+            ``(out, q_cells, q_pi, loss)``: the actor's output at ``s``, every cell's Q under
+            each critic ``(E, B, C)``, the Q the actor maximises ``(B, C)`` and the loss.
+        """
         with record_function("dsac/actor_forward"):
             out = self.actor(s, exploration_std=self.exploration_std, generator=self.generator)
             q_cells = self.critics.q_values(state.detach(), out.actions)  # (E, B, C)
-            q_pi = q_cells.mean(0) if cfg.actor_q == "mean" else q_cells.min(0).values
+            q_pi = q_cells.mean(0) if self.config.actor_q == "mean" else q_cells.min(0).values
             actor_loss = losses.dsac_actor_loss(
                 out.probs, out.log_probs, q_pi, out.alpha_log_prob, t_cat, t_alpha
             )
+        return out, q_cells, q_pi, actor_loss
 
-        # 4. both backward passes, then the steps: the two losses above saw the same critic
-        # parameters; ``inputs=`` keeps the actor loss's gradient out of the critics' heads.
+    def _step(self, critic_loss: Tensor, actor_loss: Tensor, out: DRMPCActorOutput) -> Tensor:
+        """Step 4: both backward passes, the optimiser and temperature steps, Polyak.
+
+        Both backward passes run before either step because the two losses saw the same
+        critic parameters; ``inputs=`` keeps the actor loss's gradient out of the critics'
+        heads. Returns the temperature loss.
+        """
+        cfg = self.config
         with record_function("dsac/backward"):
             self.critic_optimizer.zero_grad(set_to_none=True)
             self.actor_optimizer.zero_grad(set_to_none=True)
@@ -323,37 +393,40 @@ class DSACLearner:
             temperature_loss.backward()
             self.temperature_optimizer.step()
             losses.polyak_update(self._critic_params, self._target_params, cfg.tau)
-        self.updates += 1
-        if cfg.beta_decay_every > 0 and self.updates % cfg.beta_decay_every == 0:
-            with torch.no_grad():
-                self.actor.beta.mul_(cfg.beta_decay_factor)
+        return temperature_loss
 
-        with torch.no_grad():
-            entropy = -(out.probs * out.log_probs).sum(-1).mean()
-            return _metrics(
-                {
-                    "loss/critic": critic_loss,
-                    "loss/actor": actor_loss,
-                    "loss/temperature": temperature_loss,
-                    "q/taken": q_taken.mean(),
-                    "q/target": y.mean(),
-                    "q/policy": (out.probs * q_pi).sum(-1).mean(),
-                    # Where the actor's actions sit relative to the critics' disagreement: an
-                    # actor that maximises the critics' mean seeks actions where one of them
-                    # is optimistic, and |Q1 - Q2| there exceeds that at the stored actions.
-                    "q/disagreement_policy": (out.probs * (q_cells[0] - q_cells[1]).abs())
-                    .sum(-1)
-                    .mean(),
-                    "q/disagreement_taken": (q_taken[0] - q_taken[1]).abs().mean(),
-                    "policy/entropy_categorical": entropy,
-                    "policy/entropy_alpha": -(out.probs * out.alpha_log_prob).sum(-1).mean(),
-                    "policy/alpha_mean": (out.probs * out.alpha).sum(-1).mean(),
-                    "policy/beta": self.actor.beta,
-                    "policy/tanh_beta": self.actor.tanh_beta(),
-                    "temperature/categorical": t_cat,
-                    "temperature/alpha_mean": t_alpha.mean(),
-                }
-            )
+    def _update_metrics(
+        self,
+        values: dict[str, Tensor],
+        out: DRMPCActorOutput,
+        q_cells: Tensor,
+        q_pi: Tensor,
+        q_taken: Tensor,
+        t_cat: Tensor,
+        t_alpha: Tensor,
+    ) -> dict[str, float]:
+        """The update's metrics: ``values`` (losses and Q means) and the policy's figures."""
+        entropy = -(out.probs * out.log_probs).sum(-1).mean()
+        return _metrics(
+            {
+                **values,
+                "q/policy": (out.probs * q_pi).sum(-1).mean(),
+                # Where the actor's actions sit relative to the critics' disagreement: an
+                # actor that maximises the critics' mean seeks actions where one of them
+                # is optimistic, and |Q1 - Q2| there exceeds that at the stored actions.
+                "q/disagreement_policy": (out.probs * (q_cells[0] - q_cells[1]).abs())
+                .sum(-1)
+                .mean(),
+                "q/disagreement_taken": (q_taken[0] - q_taken[1]).abs().mean(),
+                "policy/entropy_categorical": entropy,
+                "policy/entropy_alpha": -(out.probs * out.alpha_log_prob).sum(-1).mean(),
+                "policy/alpha_mean": (out.probs * out.alpha).sum(-1).mean(),
+                "policy/beta": self.actor.beta,
+                "policy/tanh_beta": self.actor.tanh_beta(),
+                "temperature/categorical": t_cat,
+                "temperature/alpha_mean": t_alpha.mean(),
+            }
+        )
 
     def state_dict(self) -> dict[str, Any]:
         """Everything needed to resume: networks, targets, optimisers, temperatures, RNG."""

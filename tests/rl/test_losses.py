@@ -223,3 +223,24 @@ def test_clipped_soft_value_takes_the_min_of_the_critics():
     low = dsac_soft_value(probs, logp, q1, q2, zero, t, torch.zeros(2), clipped=True)
     assert mean.item() == pytest.approx(0.25 * 2.0 + 0.75 * 3.0)
     assert low.item() == pytest.approx(0.25 * 1.0 + 0.75 * 2.0)
+
+
+def test_a_delayed_actor_steps_every_kth_update_while_the_critics_step_every_time():
+    torch.manual_seed(0)
+    obs = ObservationConfig()
+    batch = _batch(obs, 8, 2)
+    learner = DSACLearner(DRMPCActor(obs), DRMPCCritic(obs), DSACConfig(actor_every=3))
+    learner.update(batch)  # update 0 steps the actor
+    actor = copy.deepcopy(learner.actor.state_dict())
+    temps = learner.log_temp_alpha.detach().clone()
+    for _ in range(2):  # updates 1 and 2 do not
+        critics = copy.deepcopy(learner.critics.state_dict())
+        learner.update(batch)
+        assert any(not torch.equal(critics[k], v) for k, v in learner.critics.state_dict().items())
+    assert all(torch.equal(actor[k], v) for k, v in learner.actor.state_dict().items())
+    assert torch.equal(temps, learner.log_temp_alpha.detach())
+    learner.update(batch)  # update 3 does
+    assert any(not torch.equal(actor[k], v) for k, v in learner.actor.state_dict().items())
+    assert not torch.equal(temps, learner.log_temp_alpha.detach())
+    with pytest.raises(ValueError, match=r"agent.dsac.actor_every must be in \[1, 1000\], got 0"):
+        DSACConfig(actor_every=0)

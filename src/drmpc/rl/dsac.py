@@ -68,6 +68,12 @@ class DSACConfig:
         beta_decay_every: every this many updates beta is multiplied by ``beta_decay_factor``
             (0 = off; ref: on, every 100 updates, "not necessary").
         beta_decay_factor: the factor (ref: 0.99).
+        actor_every: the actor, beta and the temperatures take a step every this many
+            updates, the critics every update (paper and ref: 1; TD3's delayed policy
+            updates use 2): the critic's advantage of a departure is learned behind a
+            moving policy (`drmpc departures`: more critic updates with the policy fixed
+            raise its correlation with the true advantage), and a slower actor gives it
+            time to catch up.
     """
 
     discount: float = 0.95
@@ -87,8 +93,11 @@ class DSACConfig:
     target_q: str = "mean"
     beta_decay_every: int = 0
     beta_decay_factor: float = 0.99
+    actor_every: int = 1
 
     def __post_init__(self) -> None:
+        if not (isinstance(self.actor_every, int) and 1 <= self.actor_every <= 1000):
+            raise ValueError(f"agent.dsac.actor_every must be in [1, 1000], got {self.actor_every}")
         for name in ("actor_q", "target_q"):
             if getattr(self, name) not in ("mean", "min"):
                 raise ValueError(f"{name} must be 'mean' or 'min', got {getattr(self, name)!r}")
@@ -273,7 +282,8 @@ class DSACLearner:
         y, q_taken_target = self._td_target(batch, s, s_next, action, t_cat, t_alpha)
         critic_loss, state, q_taken = self._critic_loss(s, action, y, q_taken_target)
         out, q_cells, q_pi, actor_loss = self._actor_loss(s, state, t_cat, t_alpha)
-        temperature_loss = self._step(critic_loss, actor_loss, out)
+        actor_step = self.updates % self.config.actor_every == 0
+        temperature_loss = self._step(critic_loss, actor_loss, out, actor_step)
         self.updates += 1
         cfg = self.config
         if cfg.beta_decay_every > 0 and self.updates % cfg.beta_decay_every == 0:
@@ -368,30 +378,40 @@ class DSACLearner:
             )
         return out, q_cells, q_pi, actor_loss
 
-    def _step(self, critic_loss: Tensor, actor_loss: Tensor, out: DRMPCActorOutput) -> Tensor:
+    def _step(
+        self,
+        critic_loss: Tensor,
+        actor_loss: Tensor,
+        out: DRMPCActorOutput,
+        actor_step: bool = True,
+    ) -> Tensor:
         """Step 4: both backward passes, the optimiser and temperature steps, Polyak.
 
         Both backward passes run before either step because the two losses saw the same
         critic parameters; ``inputs=`` keeps the actor loss's gradient out of the critics'
-        heads. Returns the temperature loss.
+        heads. Without ``actor_step`` (``actor_every`` > 1) only the critics step. Returns the
+        temperature loss.
         """
         cfg = self.config
         with record_function("dsac/backward"):
             self.critic_optimizer.zero_grad(set_to_none=True)
-            self.actor_optimizer.zero_grad(set_to_none=True)
             critic_loss.backward(inputs=self._critic_params)
-            actor_loss.backward(inputs=self._actor_params)
+            if actor_step:
+                self.actor_optimizer.zero_grad(set_to_none=True)
+                actor_loss.backward(inputs=self._actor_params)
         with record_function("dsac/optimizers_temperatures_polyak"):
             self.critic_optimizer.step()
-            self.actor_optimizer.step()
+            if actor_step:
+                self.actor_optimizer.step()
             temperature_loss = losses.categorical_temperature_loss(
                 self.log_temp_categorical, out.probs, out.log_probs, cfg.target_entropy_categorical
             ) + losses.alpha_temperature_loss(
                 self.log_temp_alpha, out.probs, out.alpha_log_prob, cfg.target_entropy_alpha
             )
-            self.temperature_optimizer.zero_grad(set_to_none=True)
-            temperature_loss.backward()
-            self.temperature_optimizer.step()
+            if actor_step:
+                self.temperature_optimizer.zero_grad(set_to_none=True)
+                temperature_loss.backward()
+                self.temperature_optimizer.step()
             losses.polyak_update(self._critic_params, self._target_params, cfg.tau)
         return temperature_loss
 

@@ -6,7 +6,13 @@ from drmpc.cli import main
 from drmpc.policy.config import NetworkConfig
 from drmpc.policy.store import load_checkpoint, save_checkpoint
 from drmpc.rl.agents import AgentConfig
-from drmpc.rl.provenance import NUMERIC_FIELDS, _cpuinfo, machine_changes, machine_info
+from drmpc.rl.provenance import (
+    NUMERIC_FIELDS,
+    _cpuinfo,
+    machine_changes,
+    machine_info,
+    machine_label,
+)
 from drmpc.rl.trainer import ExperimentConfig, TrainConfig, Trainer
 
 TINY_AGENT = AgentConfig(network=NetworkConfig.tiny())
@@ -75,3 +81,13 @@ def test_a_resume_on_other_software_is_reported_and_one_on_the_same_is_not(tmp_p
     err = capsys.readouterr().err
     assert "written on another machine or software (torch: 0.0.1 ->" in err
     assert "need not be bit-identical" in err
+
+
+def test_machine_label_names_what_sets_the_pace():
+    info = {"cpu": "AMD EPYC", "logical_cpus": 2, "torch_cpu_capability": "AVX512",
+            "torch_threads": 2, "host": "vm", "torch": "2.13.0"}  # fmt: skip
+    assert machine_label(info) == "AMD EPYC, 2 logical CPUs, AVX512, 2 torch threads"
+    assert machine_label({**info, "torch_threads": 1}).endswith(", 1 torch thread")
+    assert machine_label({"cpu": "X"}) == "X"
+    assert machine_label(None) == machine_label({}) == "not recorded"
+    assert machine_label(machine_info()).startswith(machine_info()["cpu"])

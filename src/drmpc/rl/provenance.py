@@ -106,3 +106,28 @@ def machine_changes(before: Mapping[str, Any] | None, now: Mapping[str, Any]) ->
         for k in NUMERIC_FIELDS
         if str(before.get(k, "")) != str(now.get(k, ""))
     ]
+
+
+def machine_label(info: Mapping[str, Any] | None) -> str:
+    """A :func:`machine_info` record in a few words, as the results pages show machines.
+
+    Only what sets a run's pace is kept (CPU, logical CPUs, torch's SIMD level and threads):
+    the host name says nothing to a reader, and the library versions are in the record.
+
+    Args:
+        info: the record; ``None`` or empty for a run that recorded none.
+
+    Returns:
+        ``"AMD EPYC, 2 logical CPUs, AVX512, 1 torch thread"``, or ``"not recorded"``.
+    """
+    if not info:
+        return "not recorded"
+    parts = [str(info.get("cpu") or "unknown CPU")]
+    if info.get("logical_cpus"):
+        parts.append(f"{info['logical_cpus']} logical CPUs")
+    if info.get("torch_cpu_capability"):
+        parts.append(str(info["torch_cpu_capability"]))
+    threads = info.get("torch_threads")
+    if threads:
+        parts.append(f"{threads} torch thread{'' if threads == 1 else 's'}")
+    return ", ".join(parts)

@@ -136,8 +136,12 @@ def test_tiny_table1_grid_end_to_end(table1):
         assert set(ev["per_scenario"]) == {"paper"}
         timing = json.loads((r.path / "timing.json").read_text())
         assert timing["train_seconds"] > 0 and timing["step"] == STEPS
+        # The machine of each start and of the evaluation (the results pages' compute).
+        assert timing["starts"][0]["machine"]["cpu"] == machine_info()["cpu"]
+        assert timing["eval_machine"]["cpu"] == machine_info()["cpu"]
         assert (r.path / "final.pt").is_file()
-    assert (root / "baselines/orca/eval.json").is_file()
+    orca = json.loads((root / "baselines/orca/eval.json").read_text())
+    assert orca["evaluation"]["machine"]["cpu"] == machine_info()["cpu"]
     grid = json.loads((root / "grid.json").read_text())
     assert grid["name"] == "table1" and len(grid["runs"]) == 4
     assert {r["status"] for r in grid["runs"]} == {"trained"}

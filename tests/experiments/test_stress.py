@@ -16,6 +16,7 @@ from drmpc.experiments.stress import (
     stress_status,
 )
 from drmpc.experiments.stress_table import cell, collect, wilson, write_stress_tables
+from drmpc.rl.provenance import machine_info
 from drmpc.scenario.spec import STRESS_SCENARIOS
 
 CKPT = "results/table1/runs/dr-mpc-ood-seed0/final.pt"
@@ -70,6 +71,9 @@ def test_a_tiny_benchmark_is_written_and_resumed(tmp_path, capsys):
     assert len(lines) == 4 and {ln["row"] for ln in lines} == {"mpc", "heuristic"}
     data = json.loads((tmp_path / "stress.json").read_text())
     assert data["episodes"] == 2 and len(data["rows"]) == 2
+    # Each evaluation's time and machine (the results pages' compute).
+    (kept,) = data["rows"][0]["summaries"]["stress-eth-cross"]
+    assert kept["seconds"] > 0 and kept["machine"]["cpu"] == machine_info()["cpu"]
     cells = data["rows"][0]["cells"]["stress-eth-cross"]
     assert cells["shrr"]["mean"] == pytest.approx(
         cells["shrr_stopped"]["mean"] + cells["shrr_moving"]["mean"]

@@ -261,12 +261,16 @@ def _run_job(job: _Job) -> tuple[str, str, float]:
     import time
 
     from drmpc.core.files import atomic_write_json
+    from drmpc.rl.provenance import machine_info
 
     t0 = time.perf_counter()
     summary = evaluate(job.policy, job.scenario, job.episodes, job.seed)
     seconds = time.perf_counter() - t0
     job.path.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write_json(job.path, {**summary, "seconds": seconds, "evaluation": job.meta})
+    # Outside ``evaluation``, which must match to keep the file: the machine is a record of
+    # where the time was spent (the results pages' compute section), not part of the result.
+    record = {**summary, "seconds": seconds, "machine": machine_info(), "evaluation": job.meta}
+    atomic_write_json(job.path, record)
     return job.policy.key, job.scenario, float(summary["sr"])
 
 

@@ -8,7 +8,8 @@ A grid is a list of :class:`RunSpec` (a model, a seed, a step budget and config 
         eval.json                      fixed seeded evaluation of final.pt
         timing.json                    wall time of training and evaluation (and of
                                        starts discarded for want of a checkpoint); per
-                                       start, its steps, seconds and machine
+                                       start, its steps, seconds and machine; the
+                                       evaluation's machine
         error.txt                      the one-line error of a failed run (then a traceback)
         reused.json                    where a run copied from another grid came from
     root/baselines/<name>/eval.json    non-learned baselines, evaluated once per grid

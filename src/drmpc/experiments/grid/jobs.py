@@ -183,18 +183,24 @@ def _start_training(job: _Job) -> tuple[Trainer, _Timing]:
 def _evaluate_job(job: _Job, policy: str, status: str, train_s: float | None) -> RunResult:
     """Evaluate ``policy`` for ``job``, write ``eval.json`` (and the time) and say the scores."""
     from drmpc.core.files import atomic_write_json
+    from drmpc.rl.provenance import machine_info
 
     timing_path = job.path / TIMING_FILE
     t0 = time.perf_counter()
     summary = _evaluate(policy, job.eval_env, job.eval_meta)
     eval_s = time.perf_counter() - t0
+    # The machine that evaluated, beside the time it took: the results pages' compute
+    # section shows both (a run's ``timing.json``; a baseline has only its ``eval.json``).
+    machine = machine_info()
     # Relative to the run folder, so a grid folder can be moved or shared.
     shown = job.policy if job.action == "baseline" else "final.pt"
     meta = {**job.eval_meta, "policy": shown, "seconds": eval_s, "env": job.eval_env}
+    if job.action == "baseline":
+        meta["machine"] = machine
     atomic_write_json(job.path / EVAL_FILE, {**summary, "evaluation": meta})
     if job.action != "baseline":
         timing = _read_json(timing_path) or {}
-        atomic_write_json(timing_path, {**timing, "eval_seconds": eval_s})
+        atomic_write_json(timing_path, {**timing, "eval_seconds": eval_s, "eval_machine": machine})
     nnt = summary["nnt"]
     _say(
         job,

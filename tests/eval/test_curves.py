@@ -133,6 +133,11 @@ def test_plot_command_writes_the_figure_and_rejects_a_negative_span(tmp_path, ca
     out = tmp_path / "fig.png"
     assert main(["plot", str(run), "--out", str(out), "--smooth", "0", "--reference", "none"]) == 0
     assert out.stat().st_size > 10_000
+    # No matplotlib version in the file: the same runs give the same bytes.
+    first = out.read_bytes()
+    assert b"Software" not in first
+    assert main(["plot", str(run), "--out", str(out), "--smooth", "0", "--reference", "none"]) == 0
+    assert out.read_bytes() == first
     assert main(["plot", str(run), "--out", str(out), "--smooth", "-5", "--reference", "none"]) == 2
     err = capsys.readouterr().err.strip().splitlines()[-1]
     assert "--smooth must be at least 0, got -5" in err
@@ -201,3 +206,11 @@ def test_reference_curve_matches_the_trainer_records_and_levels(tmp_path):
     (tmp_path / "run/config.json").write_text(json.dumps(to_dict(cfg)))
     levels = reference_levels([tmp_path / "run"], ["mpc"], steps=60)
     assert levels["mpc"] == pytest.approx(np.mean([r["rollout/reward_sum"] for r in recs]))
+    # Read-only: a level the cache lacks is left out, and the cache is not written.
+    cache = tmp_path / "levels.json"
+    assert reference_levels([tmp_path / "run"], ["mpc"], 60, cache, run_missing=False) == {}
+    assert not cache.exists()
+    assert reference_levels([tmp_path / "run"], ["mpc"], 60, cache) == levels
+    kept = cache.read_bytes()
+    both = reference_levels([tmp_path / "run"], ["mpc", "heuristic"], 60, cache, run_missing=False)
+    assert both == levels and cache.read_bytes() == kept

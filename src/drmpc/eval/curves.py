@@ -181,7 +181,9 @@ def plot_training_curves(
         ax.axis("off")
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
+    # No "Software" key (matplotlib's version): the same runs give the same bytes, so that
+    # the committed figures (``drmpc report``) are checked by comparing files.
+    fig.savefig(out, dpi=110, metadata={"Software": None})
     plt.close(fig)
     return out
 

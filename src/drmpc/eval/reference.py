@@ -98,6 +98,7 @@ def reference_levels(
     policies: Sequence[str] = REFERENCE_POLICIES,
     steps: int = 10_000,
     cache: str | Path | None = None,
+    run_missing: bool = True,
 ) -> dict[str, float]:
     """Mean reward per window of each policy in the training task of ``run_dirs``.
 
@@ -112,6 +113,9 @@ def reference_levels(
         steps: data steps of each reference run.
         cache: a JSON file keeping each (policy, seed, task) level, so that redrawing a
             figure does not run the references again.
+        run_missing: run the references that ``cache`` lacks (and write it). ``False``:
+            only read it, and leave out a policy that it lacks for any run (a figure drawn
+            from committed files alone, as ``drmpc report`` draws them).
     """
     from drmpc.core.config_io import from_dict
     from drmpc.rl.trainer import ExperimentConfig
@@ -140,11 +144,14 @@ def reference_levels(
             ).hexdigest()[:12]
             key = f"{pol}|seed {t.seed}|{n} steps|window {t.window}|task {task}"
             if key not in seen:
+                if not run_missing:
+                    break
                 recs = reference_curve(pol, n, t.seed, t.scenario, cfg.env, t.window, t.window)
                 windows = [r["rollout/reward_sum"] for r in recs if int(r["step"]) % t.window == 0]
                 seen[key] = float(np.mean(windows))
             levels.append(seen[key])
-        out[pol] = float(np.mean(levels))
-    if cache_path is not None:
+        else:
+            out[pol] = float(np.mean(levels))
+    if cache_path is not None and run_missing:
         atomic_write_json(cache_path, seen)
     return out

@@ -23,7 +23,6 @@ from __future__ import annotations
 import csv
 import io
 import json
-import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -33,6 +32,8 @@ import numpy as np
 
 from drmpc.eval.curves import EARLY_SPANS
 from drmpc.experiments.grid import EVAL_FILE, GRID_FILE
+from drmpc.experiments.table_curves import REFERENCE_LEVELS_FILE as REFERENCE_LEVELS_FILE
+from drmpc.experiments.table_curves import plot_curves as plot_curves
 from drmpc.experiments.table_format import (
     CVMM_LEGEND,
     INTERVAL_NOTE,
@@ -59,10 +60,6 @@ COLUMNS = (
 """The paper's columns, then the return per episode under the paper's reward (the objective
 the learned rows optimise, measured on the same episodes as every other row): summary key
 and header."""
-
-
-REFERENCE_LEVELS_FILE = "reference_levels.json"
-"""Beside a table's curve figure: the cached reward levels of its reference lines."""
 
 
 CELL_SPECS = {"return": ".1f"}
@@ -406,49 +403,62 @@ def format_cvmm(rows: Sequence[TableRow], checks: dict[str, dict[str, Any]]) -> 
     return "\n".join(lines) + "\n"
 
 
-def plot_curves(rows: Sequence[TableRow], out: str | Path) -> Path | None:
-    """The training-curve figure of the rows' complete runs, one line per row.
-
-    :func:`drmpc.eval.curves.plot_training_curves` groups runs by the model in their
-    ``config.json``; Table II's rows all train ``dr-mpc-ood``, so there each run is shown to
-    it through a stand-in folder whose config names the row instead.
-    """
-    from drmpc.eval.curves import plot_training_curves
-    from drmpc.eval.reference import reference_levels
-
-    runs = [(row.name, d) for row in rows for d in row.run_dirs]
-    if not runs:
-        return None
-    # The levels of mpc and heuristic in the same task (under the first row's reward: the
-    # rows of a reward ablation each train on another one), kept beside the figure.
-    envs = {d: json.loads((d / "config.json").read_text()).get("env") for _, d in runs}
-    first_env = envs[runs[0][1]]
-    levels = reference_levels(
-        [d for _, d in runs if envs[d] == first_env],
-        cache=Path(out).with_name(REFERENCE_LEVELS_FILE),
-    )
-    models = {d: json.loads((d / "config.json").read_text())["train"]["model"] for _, d in runs}
-    if all(models[d] == name for name, d in runs):
-        return plot_training_curves([d for _, d in runs], out, reference_levels=levels)
-    with tempfile.TemporaryDirectory(prefix="drmpc-curves-") as tmp:
-        stand_ins = []
-        for name, d in runs:
-            s = Path(tmp) / d.name
-            s.mkdir()
-            (s / "config.json").write_text(json.dumps({"train": {"model": name}}))
-            try:
-                (s / "metrics.jsonl").symlink_to((d / "metrics.jsonl").resolve())
-            except OSError:  # no symlinks here (some file systems): copy instead
-                (s / "metrics.jsonl").write_bytes((d / "metrics.jsonl").read_bytes())
-            stand_ins.append(s)
-        return plot_training_curves(stand_ins, out, reference_levels=levels)
-
-
 TITLES = {
     "table1": "Table I: performance comparison",
     "table2": "Table II: reward ablation on DR-MPC w/ OOD",
     "mixture": "DR-MPC w/ OOD trained on a mixture of crowd models",
 }
+
+
+@dataclass(frozen=True)
+class Tables:
+    """A grid's tables, built from its folder but not written (see :func:`build_tables`).
+
+    Attributes:
+        name: the table's name (``table1``).
+        rows: every row, those without a complete run included.
+        text: the Markdown: the main table, its legend and notes, the training return and
+            the CVMM check.
+        returns: :func:`training_returns` of the rows shown.
+        checks: :func:`cvmm_checks` of the rows shown.
+    """
+
+    name: str
+    rows: list[TableRow]
+    text: str
+    returns: dict[str, dict[str, Any]]
+    checks: dict[str, dict[str, Any]]
+    wall: _WallTime
+
+
+def build_tables(root: str | Path, name: str | None = None, titled: bool = True) -> Tables:
+    """A grid's tables from its ``grid.json`` and run folders, as :func:`write_tables` writes.
+
+    Args:
+        root: the grid's folder (holding ``grid.json``).
+        name: the table's name; default the grid's name (``table1``, ``table2``).
+        titled: start the Markdown with the table's title (a page that has it as its
+            heading leaves it out).
+
+    Raises:
+        FileNotFoundError: ``root`` holds no grid.
+    """
+    root = Path(root)
+    grid = load_grid(root)
+    name = name or str(grid.get("name") or "grid")
+    rows = collect_rows(root)
+    wall = _wall_time(rows)
+    notes = _notes(grid, rows, wall)
+    shown = [r for r in rows if r.runs > 0]
+    title = TITLES.get(name) if titled else None
+    text = format_markdown(shown, title) + "\n".join(notes) + "\n"
+    returns = training_returns(shown)
+    if returns:
+        text += "\n" + format_returns(shown, returns)
+    checks = cvmm_checks(shown)
+    if checks:
+        text += "\n" + format_cvmm(shown, checks)
+    return Tables(name, rows, text, returns, checks, wall)
 
 
 def write_tables(root: str | Path, name: str | None = None) -> TableFiles:
@@ -464,25 +474,14 @@ def write_tables(root: str | Path, name: str | None = None) -> TableFiles:
     from drmpc.core.files import atomic_write_json, atomic_write_text
 
     root = Path(root)
-    grid = load_grid(root)
-    name = name or str(grid.get("name") or "grid")
-    rows = collect_rows(root)
-    wall = _wall_time(rows)
-    notes = _notes(grid, rows, wall)
-    shown = [r for r in rows if r.runs > 0]
-    text = format_markdown(shown, TITLES.get(name)) + "\n".join(notes) + "\n"
-    returns = training_returns(shown)
-    if returns:
-        text += "\n" + format_returns(shown, returns)
-    checks = cvmm_checks(shown)
-    if checks:
-        text += "\n" + format_cvmm(shown, checks)
-    md, csv_path, js = root / f"{name}.md", root / f"{name}.csv", root / f"{name}.json"
-    atomic_write_text(md, text)
+    t = build_tables(root, name)
+    shown = [r for r in t.rows if r.runs > 0]
+    md, csv_path, js = root / f"{t.name}.md", root / f"{t.name}.csv", root / f"{t.name}.json"
+    atomic_write_text(md, t.text)
     atomic_write_text(csv_path, format_csv(shown))
-    atomic_write_json(js, _tables_json(name, root, rows, wall, returns, checks))
-    curves = plot_curves(rows, root / f"{name}_curves.png")
-    return TableFiles(md, csv_path, js, curves, text, wall.total)
+    atomic_write_json(js, _tables_json(t.name, root, t.rows, t.wall, t.returns, t.checks))
+    curves = plot_curves(t.rows, root / f"{t.name}_curves.png")
+    return TableFiles(md, csv_path, js, curves, t.text, t.wall.total)
 
 
 def _notes(grid: dict[str, Any], rows: Sequence[TableRow], wall: _WallTime) -> list[str]:

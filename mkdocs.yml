@@ -29,7 +29,12 @@ nav:
   - Defaults not in the paper: defaults.md
   - Performance: performance.md
   - Diagnostics: diagnostics.md
-  - Results: results.md
+  - Results:
+      - results.md
+      - Table I: results/table1.md
+      - Table II: results/table2.md
+      - Stress benchmark: results/stress.md
+      - Screens: results/screens.md
   - Internal interfaces: interfaces.md
   - Changelog: changelog.md
   - API reference: reference/

@@ -1,14 +1,14 @@
-"""Generate the parts of the docs that are read from the code and the committed results.
+"""Generate the parts of the docs that are read from the code.
 
-Run by the mkdocs-gen-files plugin on every ``mkdocs build``:
+Run by the mkdocs-gen-files plugin on every ``mkdocs build``: ``defaults.md`` gets, below its
+hand-written introduction, one table per config dataclass listing every field whose
+documentation gives the authors' reference implementation (``ref``) or this package
+(``ours``, ``here``) as the source of its default. The fields, defaults and texts are read
+statically (griffe) from the docstrings under ``src/drmpc``, the same texts that
+``drmpc train --help-all`` prints, so the page follows the code.
 
-- ``defaults.md`` gets, below its hand-written introduction, one table per config dataclass
-  listing every field whose documentation gives the authors' reference implementation
-  (``ref``) or this package (``ours``, ``here``) as the source of its default. The fields,
-  defaults and texts are read statically (griffe) from the docstrings under ``src/drmpc``,
-  the same texts that ``drmpc train --help-all`` prints, so the page follows the code.
-- The training-curve figures of the committed tables (``results/<table>/<table>_curves.png``)
-  are copied into the site beside ``results.md``, which includes the tables themselves.
+The results pages (``docs/results/``) are not generated here: ``drmpc report`` writes them
+from the committed results, and CI checks that they match.
 """
 
 from __future__ import annotations
@@ -96,12 +96,4 @@ def write_defaults() -> None:
                     fd.write(f"| {name} | {default} | {doc} |\n")
 
 
-def copy_result_figures() -> None:
-    """Copy each committed table's curve figure to ``results/<file>`` in the site."""
-    for png in sorted((ROOT / "results").glob("*/*_curves.png")):
-        with mkdocs_gen_files.open(f"results/{png.name}", "wb") as fd:
-            fd.write(png.read_bytes())
-
-
 write_defaults()
-copy_result_figures()

@@ -4,8 +4,8 @@ Every subcommand writes results to stdout (exactly one JSON object with ``--json
 progress to stderr. Bad input exits with status 2 and a one-line message, never a traceback.
 Each subcommand lives in its own module with its parser: :mod:`drmpc.cli.episodes`
 (simulate, evaluate), :mod:`drmpc.cli.train`, :mod:`drmpc.cli.experiments` (experiment,
-screen, plot), :mod:`drmpc.cli.actor_learner` (learner, actor) and :mod:`drmpc.cli.keys`
-(keys).
+screen, plot), :mod:`drmpc.cli.actor_learner` (learner, actor), :mod:`drmpc.cli.keys` (keys) and
+:mod:`drmpc.cli.report` (report).
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ import sys
 from collections.abc import Sequence
 from typing import NoReturn
 
-from drmpc.cli import actor_learner, episodes, experiments, keys, train
+from drmpc.cli import actor_learner, episodes, experiments, keys, report, train
 from drmpc.cli.common import EXIT_INTERRUPTED, EXIT_USAGE, CLIError, eprint
 from drmpc.cli.experiments import print_grid_status
 
@@ -52,6 +52,7 @@ def build_parser(
     experiments.add_parsers(sub, with_train_options, show_all)
     actor_learner.add_parsers(sub, with_config_options=with_train_options, show_all=show_all)
     keys.add_parser(sub)
+    report.add_parser(sub)
     return parser
 
 

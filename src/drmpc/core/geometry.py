@@ -10,6 +10,16 @@ from numpy.typing import NDArray
 FloatArray = NDArray[np.float64]
 
 
+def raise_centre_distance(robot_radius: float, human_radius: float, edge_distance: float) -> float:
+    """The centre-to-centre distance at which a robot and a person are ``edge_distance`` apart.
+
+    The paper states the safety-human raise as an edge-to-edge distance; the simulator, the
+    CVMM check, the heuristic's detour and the runtime's experience stream compare centre
+    distances, and all turn the one into the other here.
+    """
+    return robot_radius + human_radius + edge_distance
+
+
 def wrap_angle(angle: FloatArray) -> FloatArray:
     """Wrap an array of angles to [-pi, pi)."""
     return np.asarray((np.asarray(angle) + np.pi) % (2.0 * np.pi) - np.pi, dtype=np.float64)

@@ -23,7 +23,7 @@ from drmpc.control.mpc_config import MPCResult
 from drmpc.core.config import (
     PerceptionConfig,
 )
-from drmpc.core.geometry import unicycle_arc_scalar, wrap_scalar
+from drmpc.core.geometry import raise_centre_distance, unicycle_arc_scalar, wrap_scalar
 from drmpc.env.config import EnvConfig, _Episode
 from drmpc.obs.builder import Observation, ObservationBuilder, observation_space
 from drmpc.scenario.path import Localisation, Path
@@ -40,6 +40,11 @@ from drmpc.sim.rewards import (
 )
 
 FloatArray = NDArray[np.float64]
+
+RECOVERY_CLEARANCE = 0.2
+"""Metres beyond the raise distance that the recovery's fallback keeps from every person
+when it places the robot on the path (ours: the paper's recovery is an operator's), so that
+the placed robot starts clear of a raise rather than on its edge."""
 
 
 class PathCrowdEnv(gym.Env[Observation, np.ndarray]):
@@ -99,7 +104,7 @@ class PathCrowdEnv(gym.Env[Observation, np.ndarray]):
         self.config = cfg
         self.metadata = {**self.metadata, "render_fps": round(1.0 / cfg.robot.dt)}
         self.paths: list[Path] = self.spec_scenario.paths(cfg.node_spacing)
-        self.corridor_half_width = 0.5 * self.spec_scenario.corridor_width
+        self.corridor_half_width = self.spec_scenario.corridor_half_width
         static = np.asarray(hs.static if hs is not None else (), dtype=np.float64).reshape(-1, 2)
         replay = None
         if hs is not None and hs.model == "replay":
@@ -134,8 +139,10 @@ class PathCrowdEnv(gym.Env[Observation, np.ndarray]):
         )
         self.observation_space = observation_space(cfg.obs, cfg.robot)  # type: ignore[assignment]
         t = cfg.termination
-        self._raise_centre = r.radius + cfg.crowd.radius + t.human_raise_distance
-        self._collide_centre = r.radius + cfg.crowd.radius
+        self._raise_centre = raise_centre_distance(
+            r.radius, cfg.crowd.radius, t.human_raise_distance
+        )
+        self._collide_centre = raise_centre_distance(r.radius, cfg.crowd.radius, 0.0)
         self._pose = np.zeros(3)
         self._vel = np.zeros(2)
         self._s = 0.0
@@ -584,7 +591,7 @@ class PathCrowdEnv(gym.Env[Observation, np.ndarray]):
             s = min(max(self._s + ds, 0.0), path.length)
             x, y, th = path.pose_at(s)
             d = self._human_distances(np.array([x, y]))
-            if not np.any(d < self._raise_centre + 0.2):
+            if not np.any(d < self._raise_centre + RECOVERY_CLEARANCE):
                 self._pose[:] = (x, y, th)
                 self._loc = path.localise(self._pose[:2], hint_s=s)
                 self._s = self._loc.s

@@ -58,6 +58,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from drmpc.core.config import RewardConfig, RobotConfig, TerminationConfig
+from drmpc.core.geometry import raise_centre_distance
 from drmpc.obs.builder import Observation
 from drmpc.scenario.path import Localisation, Path
 from drmpc.sim.rewards import (
@@ -276,8 +277,10 @@ class TransitionBuilder:
         self.termination = termination
         self.history = history
         self.period = period
-        self._collide_centre = robot.radius + human_radius
-        self._raise_centre = self._collide_centre + termination.human_raise_distance
+        self._collide_centre = raise_centre_distance(robot.radius, human_radius, 0.0)
+        self._raise_centre = raise_centre_distance(
+            robot.radius, human_radius, termination.human_raise_distance
+        )
         self.counts: dict[str, int] = {
             "transitions": 0,
             "terminal": 0,

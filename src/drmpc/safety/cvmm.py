@@ -32,7 +32,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from drmpc.core.config import CrowdConfig, RobotConfig, TerminationConfig
-from drmpc.core.geometry import unicycle_arc
+from drmpc.core.geometry import raise_centre_distance, unicycle_arc
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -67,8 +67,8 @@ class CVMMConfig:
     """
 
     horizon_steps: int = 8
-    human_raise_distance: float = 0.22
-    corridor_raise_margin: float = 0.2
+    human_raise_distance: float = TerminationConfig.human_raise_distance
+    corridor_raise_margin: float = TerminationConfig.corridor_raise_margin
     corridor_steps: int = 1
     include_current: bool = True
 
@@ -241,7 +241,7 @@ def cvmm_evaluate_batch(
     dy = ry[:, :, None, :] - hpos[:, None, :, :, 1]
     d2 = np.where(valid[:, None, :, None], dx * dx + dy * dy, np.inf)  # (B, K, M, T+1)
     closest2 = d2.min(axis=2) if d2.shape[2] else np.full(rx.shape, np.inf)  # (B, K, T+1)
-    threshold = robot_radius + human_radius + cfg.human_raise_distance
+    threshold = raise_centre_distance(robot_radius, human_radius, cfg.human_raise_distance)
     first = 0 if cfg.include_current else 1
     human_safe = np.all(closest2[..., first:] >= threshold * threshold, axis=-1)
     min_human_distance = np.sqrt(closest2[..., 1:].min(axis=-1))

@@ -28,6 +28,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from drmpc.core.config import CrowdConfig, RobotConfig, TerminationConfig
+from drmpc.core.geometry import raise_centre_distance
 from drmpc.safety.cvmm import CVMMConfig, CVMMResult, cvmm_evaluate
 from drmpc.safety.detour import (
     RULES,
@@ -196,7 +197,9 @@ class HeuristicPolicy:
         if c.rule != "commit":
             self.last_plan = None
             return None
-        threshold = c.robot_radius + c.human_radius + c.cvmm.human_raise_distance
+        threshold = raise_centre_distance(
+            c.robot_radius, c.human_radius, c.cvmm.human_raise_distance
+        )
         limit = c.corridor_half_width - c.cvmm.corridor_raise_margin - c.detour.corridor_margin
         self.last_plan = plan_detour(
             obs, self.memory, c.detour, threshold + c.detour.pass_margin, limit, c.w_max, c.dt

@@ -138,9 +138,9 @@ class PathCrowdEnv(gym.Env[Observation, np.ndarray]):
             dtype=np.float32,
         )
         self.observation_space = observation_space(cfg.obs, cfg.robot)  # type: ignore[assignment]
-        t = cfg.termination
+        term = cfg.termination
         self._raise_centre = raise_centre_distance(
-            r.radius, cfg.crowd.radius, t.human_raise_distance
+            r.radius, cfg.crowd.radius, term.human_raise_distance
         )
         self._collide_centre = raise_centre_distance(r.radius, cfg.crowd.radius, 0.0)
         self._pose = np.zeros(3)
@@ -197,9 +197,9 @@ class PathCrowdEnv(gym.Env[Observation, np.ndarray]):
     @property
     def max_episode_steps(self) -> int:
         """Truncation limit of an episode on the current path."""
-        t = self.config.termination
-        if t.max_episode_steps > 0:
-            return t.max_episode_steps
+        term = self.config.termination
+        if term.max_episode_steps > 0:
+            return term.max_episode_steps
         r = self.config.robot
         return int(4.0 * self.path.length / (r.v_max * r.dt)) + 100
 
@@ -541,9 +541,9 @@ class PathCrowdEnv(gym.Env[Observation, np.ndarray]):
 
     def _unsafe_now(self) -> tuple[bool, bool]:
         loc = self.localisation
-        t = self.config.termination
+        term = self.config.termination
         human = bool(np.any(self._human_distances() < self._raise_centre))
-        corridor = loc.distance > self.corridor_half_width - t.corridor_raise_margin
+        corridor = loc.distance > self.corridor_half_width - term.corridor_raise_margin
         return human, corridor
 
     def _recover(self) -> int:

@@ -474,14 +474,20 @@ def write_tables(root: str | Path, name: str | None = None) -> TableFiles:
     from drmpc.core.files import atomic_write_json, atomic_write_text
 
     root = Path(root)
-    t = build_tables(root, name)
-    shown = [r for r in t.rows if r.runs > 0]
-    md, csv_path, js = root / f"{t.name}.md", root / f"{t.name}.csv", root / f"{t.name}.json"
-    atomic_write_text(md, t.text)
+    tables = build_tables(root, name)
+    shown = [r for r in tables.rows if r.runs > 0]
+    md, csv_path, js = (
+        root / f"{tables.name}.md",
+        root / f"{tables.name}.csv",
+        root / f"{tables.name}.json",
+    )
+    atomic_write_text(md, tables.text)
     atomic_write_text(csv_path, format_csv(shown))
-    atomic_write_json(js, _tables_json(t.name, root, t.rows, t.wall, t.returns, t.checks))
-    curves = plot_curves(t.rows, root / f"{t.name}_curves.png")
-    return TableFiles(md, csv_path, js, curves, t.text, t.wall.total)
+    atomic_write_json(
+        js, _tables_json(tables.name, root, tables.rows, tables.wall, tables.returns, tables.checks)
+    )
+    curves = plot_curves(tables.rows, root / f"{tables.name}_curves.png")
+    return TableFiles(md, csv_path, js, curves, tables.text, tables.wall.total)
 
 
 def _notes(grid: dict[str, Any], rows: Sequence[TableRow], wall: _WallTime) -> list[str]:

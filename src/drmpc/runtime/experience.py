@@ -406,13 +406,13 @@ class TransitionBuilder:
 
     def _is_terminal_state(self, tick: Tick) -> bool:
         """Whether a state is still one the simulator's recovery would leave."""
-        t = self.termination
+        term = self.termination
         loc = tick.localisation
         nearest = self._nearest(self._centre_distances(tick))
         human, corridor = safety_raises(
-            loc, nearest, self._raise_centre, 0.5 * tick.corridor_width, t
+            loc, nearest, self._raise_centre, 0.5 * tick.corridor_width, term
         )
-        at_goal, _, end_deviation = goal_flags(tick.pose, loc, tick.path, t)
+        at_goal, _, end_deviation = goal_flags(tick.pose, loc, tick.path, term)
         return human or corridor or at_goal or end_deviation
 
     def _assess(

@@ -162,12 +162,14 @@ def goal_flags(
     the heading within ``goal_heading`` of the path's end heading; reaching the end without it,
     or running past the end, is an end deviation.
     """
-    t = termination
     x, y, th = float(pose[0]), float(pose[1]), float(pose[2])
     goal_point = path.end_point
     dist_goal = math.hypot(x - float(goal_point[0]), y - float(goal_point[1]))
-    at_goal = dist_goal < t.goal_radius and loc.s >= path.length - t.goal_radius - 1e-9
-    success = at_goal and abs(wrap_scalar(th - path.end_heading)) < t.goal_heading
+    at_goal = (
+        dist_goal < termination.goal_radius
+        and loc.s >= path.length - termination.goal_radius - 1e-9
+    )
+    success = at_goal and abs(wrap_scalar(th - path.end_heading)) < termination.goal_heading
     end_deviation = (at_goal and not success) or (loc.beyond_end > 0.0 and not at_goal)
     return at_goal, success, end_deviation
 

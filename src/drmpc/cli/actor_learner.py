@@ -28,8 +28,8 @@ from drmpc.core.names import REMOTE_MODELS
 def cmd_learner(args: argparse.Namespace) -> int:
     """``drmpc learner``: receive transitions, update, publish weights."""
     from drmpc.core.config_io import apply_overrides, overrides_from_args
+    from drmpc.rl.config import ExperimentConfig, TrainConfig
     from drmpc.rl.remote import LearnerConfig, LearnerService, saved_learner_config
-    from drmpc.rl.trainer import ExperimentConfig, TrainConfig
 
     if args.steps < 1:
         raise ValueError(f"--steps must be at least 1, got {args.steps}")

@@ -54,7 +54,7 @@ def add_experiment_options(parser: argparse.ArgumentParser, show_all: bool) -> N
     ``--model``, ``--steps`` and ``--seed`` for them.
     """
     from drmpc.core.config_io import add_config_arguments
-    from drmpc.rl.trainer import ExperimentConfig
+    from drmpc.rl.config import ExperimentConfig
 
     skip = ("train.model", "train.steps", "train.seed")
     add_config_arguments(parser, ExperimentConfig, hidden=not show_all, skip=skip)

@@ -103,7 +103,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     base = {**TABLE_SETTINGS.get(args.table, {}), **overrides_from_args(args)}
     if overrides_from_args(args):
         from drmpc.experiments.grid.spec import spec_config
-        from drmpc.rl.trainer import validate
+        from drmpc.rl.config import validate
 
         for spec in specs:  # a bad setting fails here, in one line, not in every run
             validate(spec_config(spec, base))

@@ -118,7 +118,7 @@ def reference_levels(
             from committed files alone, as ``drmpc report`` draws them).
     """
     from drmpc.core.config_io import from_dict
-    from drmpc.rl.trainer import ExperimentConfig
+    from drmpc.rl.config import ExperimentConfig
 
     configs = []
     for d in run_dirs:

@@ -6,7 +6,7 @@ negative enough (a crowd's disturbance), the discounted return of carrying on fa
 the penalty, and a learner that maximises that return is paid to end the episode with a
 raise. :func:`raise_incentive` counts the steps of an episode where that is so, for the
 policy that ran it; ``drmpc evaluate --json`` reports the share of such steps
-(``raise_incentive``), and :attr:`drmpc.rl.trainer.TrainConfig.episode_ends` is the option
+(``raise_incentive``), and :attr:`drmpc.rl.config.TrainConfig.episode_ends` is the option
 that removes the incentive.
 """
 

@@ -74,7 +74,7 @@ def parse_variant(text: str) -> Variant:
     Raises:
         ValueError: a malformed variant or an unknown or ill-typed field, named.
     """
-    from drmpc.rl.trainer import ExperimentConfig
+    from drmpc.rl.config import ExperimentConfig
 
     name, _, rest = text.partition(":")
     if not name or not all(c.isalnum() or c in "-_." for c in name):

@@ -36,9 +36,9 @@ from drmpc.policy.store import save_checkpoint
 from drmpc.policy.threads import configure_torch_threads
 from drmpc.rl.agents import Agent
 from drmpc.rl.buffer import ReplayBuffer
+from drmpc.rl.config import ExperimentConfig, validate
 from drmpc.rl.metrics_log import MetricsLog
 from drmpc.rl.provenance import machine_changes, machine_info
-from drmpc.rl.trainer import ExperimentConfig, validate
 from drmpc.rl.validate import (
     InvalidTransitionError,
     check_transition,

@@ -6,7 +6,7 @@ robot streams its experience and "inference model weights are periodically updat
 update, performing twice as many training updates as environment samples".
 
 :class:`LearnerService` is that computer: it builds the agent, the replay buffer and (for
-``dr-mpc-ood``) the OOD detector from an :class:`~drmpc.rl.trainer.ExperimentConfig`, adds
+``dr-mpc-ood``) the OOD detector from an :class:`~drmpc.rl.config.ExperimentConfig`, adds
 every received transition, runs the trainer's updates (``updates_per_step`` per transition
 after warm-up, :func:`drmpc.rl.trainer.learn`), refits the OOD index on the trainer's
 schedule, publishes weights, and writes ``config.json``, ``metrics.jsonl``, policy
@@ -51,17 +51,12 @@ from drmpc.policy.store import save_checkpoint
 from drmpc.policy.threads import configure_torch_threads
 from drmpc.rl.agents import make_agent
 from drmpc.rl.buffer import ReplayBuffer
+from drmpc.rl.config import ExperimentConfig, validate
 from drmpc.rl.inbox import LearnerInbox, WeightsGate, check_streamed
 from drmpc.rl.metrics_log import MetricsLog
 from drmpc.rl.provenance import machine_changes, machine_info
-from drmpc.rl.trainer import (
-    ExperimentConfig,
-    Rolling,
-    learn,
-    policy_payload,
-    refit_ood,
-    validate,
-)
+from drmpc.rl.rolling import Rolling
+from drmpc.rl.trainer import learn, policy_payload, refit_ood
 from drmpc.rl.validate import InvalidTransitionError, load_resumable, transition_limits
 from drmpc.runtime.link_keys import CurveKeys, allow_only, curve_keys, make_server
 from drmpc.runtime.streaming import endpoints

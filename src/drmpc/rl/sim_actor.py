@@ -17,11 +17,8 @@ from drmpc.env.crowd_env import PathCrowdEnv
 from drmpc.policy.checkpoint import apply_policy_weights
 from drmpc.policy.threads import configure_torch_threads
 from drmpc.rl.agents import Agent, make_agent
-from drmpc.rl.trainer import (
-    ExperimentConfig,
-    choose_action,
-    env_shield,
-)
+from drmpc.rl.config import ExperimentConfig
+from drmpc.rl.trainer import choose_action, env_shield
 from drmpc.rl.transitions import stored_action, stored_end
 from drmpc.runtime.streaming import RobotLink, StreamConfig
 from drmpc.runtime.wire import PolicyWeights, Transition

@@ -11,6 +11,10 @@ TensorBoard events, ``checkpoint.pt`` (everything needed to resume: networks, op
 replay buffer, simulator snapshot, random states; written atomically), policy snapshots
 ``policy_step<N>.pt`` and finally ``final.pt``. A resumed run continues from the checkpoint
 and, with the same seed, reproduces the uninterrupted run.
+
+The run's configuration (:class:`~drmpc.rl.config.ExperimentConfig`) lives in
+:mod:`drmpc.rl.config`; it is importable from here too, beside the :class:`Trainer` it
+configures.
 """
 
 from __future__ import annotations
@@ -18,146 +22,36 @@ from __future__ import annotations
 import json
 import time
 from collections import deque
-from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Any
 
 import numpy as np
 import torch
 
-from drmpc.core.bounds import Bound, check_bounds, non_negative, positive
 from drmpc.core.config_io import from_dict, to_dict
 from drmpc.core.files import atomic_write_json, remove_stale_temporaries
-from drmpc.core.names import MODELS
-from drmpc.core.threads import MAX_THREADS, physical_memory
-from drmpc.env.config import OUTCOMES, EnvConfig
+from drmpc.env.config import OUTCOMES
 from drmpc.env.crowd_env import PathCrowdEnv
 from drmpc.env.snapshot import restore, snapshot
 from drmpc.obs.builder import Observation
 from drmpc.policy.acting import Decision
 from drmpc.policy.store import save_checkpoint
 from drmpc.policy.threads import configure_torch_threads
-from drmpc.rl.agents import Agent, AgentConfig, make_agent
-from drmpc.rl.buffer import ReplayBuffer, buffer_bytes
+from drmpc.rl.agents import Agent, make_agent
+from drmpc.rl.buffer import ReplayBuffer
+from drmpc.rl.config import ExperimentConfig, TrainConfig, validate
 from drmpc.rl.diagnostics import critic_check, horizon_steps
 from drmpc.rl.interrupt import TrainingInterruptedError, stop_requests
 from drmpc.rl.metrics_log import MetricsLog
 from drmpc.rl.provenance import machine_changes, machine_info
 from drmpc.rl.rolling import CVMM_COUNTS, DEPART_TOLERANCE, Rolling
-from drmpc.rl.transitions import EPISODE_ENDS, stored_action, stored_end
+from drmpc.rl.transitions import stored_action, stored_end
 from drmpc.rl.validate import load_resumable
-from drmpc.safety.ood import KNNOODDetector, OODConfig
+from drmpc.safety.ood import KNNOODDetector
 from drmpc.safety.shield import SafetyShield, ShieldOutcome, make_heuristic, threshold_progress
 from drmpc.sim.rewards import REWARD_TERMS
-
-
-@dataclass(frozen=True)
-class TrainConfig:
-    """The training loop.
-
-    Attributes:
-        model: ``dr-mpc``, ``dr-mpc-ood`` (with the OOD + CVMM pipeline), ``drl`` (naive DRL)
-            or ``residual-drl`` (paper Section VI-B).
-        steps: data steps (paper: 37,500, about 2.5 hours of experience at 0.25 s).
-        seed: seeds the simulator, the networks and the replay sampling.
-        scenario: built-in scenario name or scenario file to train on (paper: the cycle of
-            four paths, ``paper``).
-        batch_size: transitions per update (ref: 200).
-        updates_per_step: updates per data step (ref: 2).
-        warmup_steps: data steps collected before the first update (ref: 100).
-        buffer_capacity: replay capacity (ref: 37,500, so nothing is evicted).
-        checkpoint_every: data steps between resumable checkpoints and policy snapshots
-            (not in the paper; 2,500).
-        checkpoint_minutes: also write the resumable checkpoint when this many minutes have
-            passed since the last one (0: off; 10), so a kill loses little of a slow run.
-        window: steps of the rolling outcome counts and rewards (ref: 500).
-        log_every: data steps between metric records (250, so each window is logged twice).
-        device: torch device for the networks (``cpu``; ``cuda`` when available).
-        threads: torch intra-op threads; ``0`` is auto
-            (:data:`drmpc.core.threads.AUTO_TORCH_THREADS`, one: a second thread gains little
-            at the paper's sizes and collapses beside other programs).
-        tensorboard: also write TensorBoard event files.
-        episode_ends: what an episode's end means to the learner. ``terminal`` (the paper's
-            and the reference code's MDP): a raise or the goal is terminal, its return stops
-            there; ``continue``: the task is continuous, so every end is a transition into
-            the soft-reset state and the learner bootstraps through it. With ``terminal``,
-            discount 0.95 and the dense disturbance term, ending the return with a -15 or -10
-            raise is worth more than carrying on in about a fifth of MPC's states
-            (``drmpc.eval.termination`` measures it), which is what the learner finds.
-    """
-
-    model: str = "dr-mpc"
-    steps: int = 37_500
-    seed: int = 0
-    scenario: str = "paper"
-    batch_size: int = 200
-    updates_per_step: int = 2
-    warmup_steps: int = 100
-    buffer_capacity: int = 37_500
-    checkpoint_every: int = 2_500
-    checkpoint_minutes: float = 10.0
-    window: int = 500
-    log_every: int = 250
-    device: str = "cpu"
-    threads: int = 0
-    tensorboard: bool = True
-    episode_ends: str = "terminal"
-
-    BOUNDS: ClassVar[Mapping[str, Bound]] = {
-        "steps": positive(1_000_000_000, integer=True),
-        "seed": non_negative(2**32 - 1, integer=True),
-        "batch_size": positive(1_000_000, integer=True),
-        "updates_per_step": non_negative(1000, integer=True),
-        "warmup_steps": non_negative(1_000_000_000, integer=True),
-        "buffer_capacity": positive(100_000_000, integer=True),
-        "checkpoint_every": positive(1_000_000_000, integer=True),
-        "checkpoint_minutes": non_negative(1e6),
-        "window": positive(10_000_000, integer=True),
-        "log_every": positive(1_000_000_000, integer=True),
-        "threads": non_negative(MAX_THREADS, integer=True),
-    }
-
-    def __post_init__(self) -> None:
-        check_bounds(self)
-
-
-@dataclass(frozen=True)
-class ExperimentConfig:
-    """Everything a training run depends on; saved as ``config.json`` beside its outputs.
-
-    Attributes:
-        train: the training loop.
-        env: the simulator.
-        agent: the networks and the learner.
-        ood: OOD detection (used by ``dr-mpc-ood``).
-    """
-
-    train: TrainConfig = field(default_factory=TrainConfig)
-    env: EnvConfig = field(default_factory=EnvConfig)
-    agent: AgentConfig = field(default_factory=AgentConfig)
-    ood: OODConfig = field(default_factory=OODConfig)
-
-
-def validate(cfg: ExperimentConfig) -> None:
-    """Reject settings that cannot run, naming the field."""
-    t = cfg.train
-    if t.model not in MODELS:
-        raise ValueError(f"unknown model {t.model!r}: use one of {', '.join(MODELS)}")
-    if t.episode_ends not in EPISODE_ENDS:
-        raise ValueError(
-            f"train.episode_ends must be one of {', '.join(EPISODE_ENDS)}, got {t.episode_ends!r}"
-        )
-    need, have = buffer_bytes(cfg.env.obs, t.buffer_capacity), physical_memory()
-    if have and need > have:
-        raise ValueError(
-            f"train.buffer_capacity = {t.buffer_capacity:,} transitions of this observation "
-            f"layout (env.obs) need "
-            f"{need / 2**30:.1f} GiB, more than this machine's {have / 2**30:.1f} GiB of memory"
-        )
-    if t.device.startswith("cuda") and not torch.cuda.is_available():
-        raise ValueError(f"train.device is {t.device!r} but no CUDA device is available")
-
 
 EARLY_LOG_STEPS = (10, 50, 100)
 """Data steps with a metrics record before the first ``log_every`` one, so that a new run
@@ -261,6 +155,29 @@ def policy_payload(
             ood = spare.state_dict()
         payload["ood"] = ood
     return payload
+
+
+@dataclass
+class _Clock:
+    """Wall-clock bookkeeping of one :meth:`Trainer.run` call.
+
+    Not part of the checkpoint: a resumed run measures its own pace from its first step.
+
+    Attributes:
+        start: when this process's first step began.
+        last_record: when the last metrics record was written.
+        paced: the data step the window's pace is measured from.
+        logged: the data step of the last metrics record (``act/*`` sums average since then).
+        env: seconds spent acting and stepping the environment since the last record.
+        update: seconds spent in learner updates since the last record.
+    """
+
+    start: float
+    last_record: float
+    paced: int
+    logged: int
+    env: float = 0.0
+    update: float = 0.0
 
 
 class Trainer:
@@ -455,108 +372,24 @@ class Trainer:
     ) -> Path:
         t = self.cfg.train
         self._last_save = time.monotonic()
-        bar = None
-        if self.progress:
-            from tqdm import tqdm
-
-            bar = tqdm(
-                total=t.steps,
-                initial=self.start_step,
-                desc=t.model,
-                unit="step",
-                dynamic_ncols=True,
-            )
-        t0 = time.perf_counter()
-        # ``paced``: where the pace of this process's steps is measured from.
-        t_log, paced, logged = t0, self.start_step, self._logged
-        timing = {"env": 0.0, "update": 0.0}
+        bar = self._progress_bar()
+        now = time.perf_counter()
+        clock = _Clock(start=now, last_record=now, paced=self.start_step, logged=self._logged)
         for step in range(self.start_step, t.steps):
             if self.detector is not None and step % self.cfg.ood.refit_every == 0:
                 self._refit_ood(step)
-            te = time.perf_counter()
-            action, decision, overridden = self._choose(step)
-            next_obs, reward, terminated, truncated, info = self.env.step(action)
-            executed = info["executed_action"]
-            a_mpc = np.asarray(self.obs["mpc_actions"][0], dtype=np.float64)
-            departed = float(np.abs(executed - a_mpc).max() > DEPART_TOLERANCE)
-            self.rolling.departed.append(departed)
-            if overridden is not None:
-                self._count_cvmm(overridden, decision, executed)
-            ended = terminated or truncated
-            reset_obs = self.env.reset(options={"soft": True})[0] if ended else None
-            s2, term = stored_end(t.episode_ends, terminated, truncated, next_obs, reset_obs)
-            self.buffer.add(
-                self.obs,
-                stored_action(self.agent, action, decision, executed),
-                reward,
-                s2,
-                term,
-                executed_action=executed,
-                cell=decision.cell,
-            )
-            self.rolling.outcomes.append(info["outcome"])
-            self.rolling.rewards.append(reward)
-            for k in REWARD_TERMS:
-                self.rolling.terms[k].append(info[f"reward/{k}"])
-            self.episode_return += reward
-            if reset_obs is not None:
-                self.episode_returns.append(self.episode_return)
-                self.episode_return = 0.0
-                self.obs = reset_obs
-            else:
-                self.obs = next_obs
-            tu = time.perf_counter()
-            timing["env"] += tu - te
-            self.learner_count += learn(
-                self.agent, self.buffer, self.rng, t, step + 1, self.learner_sums
-            )
-            timing["update"] += time.perf_counter() - tu
-            for k, v in decision.metrics.items():
-                self.learner_sums["act/" + k] = self.learner_sums.get("act/" + k, 0.0) + v
+            self._data_step(step, clock)
             done = step + 1
             early = done in EARLY_LOG_STEPS and done < t.log_every
             if done % t.log_every == 0 or done == t.steps or early:
-                metrics = self.rolling.metrics()
-                n = max(self.learner_count, 1)
-                since = done - logged
-                window = done - paced
-                for k, v in self.learner_sums.items():
-                    metrics[k] = v / (since if k.startswith("act/") else n)
-                if self.episode_returns:
-                    metrics["rollout/episode_return_mean"] = float(np.mean(self.episode_returns))
-                metrics.update(self._critic_check(done))
-                now = time.perf_counter()
-                metrics["time/steps_per_second"] = (done - self.start_step) / max(now - t0, 1e-9)
-                # The since-start average hides a machine that slows down mid-run; this is
-                # the pace of the steps since the last record alone.
-                metrics["time/window_steps_per_second"] = window / max(now - t_log, 1e-9)
-                t_log, paced, logged = now, done, done
-                self._logged = done
-                metrics["time/env_ms"] = 1000 * timing["env"] / window
-                metrics["time/update_ms"] = 1000 * timing["update"] / window
-                timing = {"env": 0.0, "update": 0.0}
-                self.learner_sums, self.learner_count = {}, 0
-                self.log.write(done, metrics)
+                metrics = self._record(done, clock)
                 if bar is not None:
                     bar.set_postfix(_postfix(metrics), refresh=False)
                 if on_step is not None:
                     on_step(done, metrics)
             if bar is not None:
                 bar.update(1)
-            if done < t.steps and stop:
-                if bar is not None:
-                    bar.close()
-                self.save(done, snapshot_policy=False)
-                self.log.close()
-                raise TrainingInterruptedError(done, self.out)
-            if done % t.checkpoint_every == 0 and done < t.steps:
-                self.save(done)
-            elif (
-                t.checkpoint_minutes > 0
-                and done < t.steps
-                and time.monotonic() - self._last_save >= 60.0 * t.checkpoint_minutes
-            ):
-                self.save(done, snapshot_policy=False)
+            self._checkpoint_or_stop(done, stop, bar)
         if bar is not None:
             bar.close()
         self.save(t.steps)
@@ -564,6 +397,112 @@ class Trainer:
         save_checkpoint(final, self._policy_payload(t.steps))
         self.log.close()
         return final
+
+    def _progress_bar(self) -> Any:
+        """A tqdm bar over the run's data steps, or ``None`` without ``progress``."""
+        if not self.progress:
+            return None
+        from tqdm import tqdm
+
+        t = self.cfg.train
+        return tqdm(
+            total=t.steps, initial=self.start_step, desc=t.model, unit="step", dynamic_ncols=True
+        )
+
+    def _data_step(self, step: int, clock: _Clock) -> None:
+        """Act, step the environment, store the executed transition, then learn.
+
+        Updates the rolling counts, the episode return and ``self.obs`` (the soft-reset state
+        after an episode's end), and adds the step's wall-clock time to ``clock``.
+        """
+        t = self.cfg.train
+        te = time.perf_counter()
+        action, decision, overridden = self._choose(step)
+        next_obs, reward, terminated, truncated, info = self.env.step(action)
+        executed = info["executed_action"]
+        a_mpc = np.asarray(self.obs["mpc_actions"][0], dtype=np.float64)
+        departed = float(np.abs(executed - a_mpc).max() > DEPART_TOLERANCE)
+        self.rolling.departed.append(departed)
+        if overridden is not None:
+            self._count_cvmm(overridden, decision, executed)
+        ended = terminated or truncated
+        reset_obs = self.env.reset(options={"soft": True})[0] if ended else None
+        s2, term = stored_end(t.episode_ends, terminated, truncated, next_obs, reset_obs)
+        self.buffer.add(
+            self.obs,
+            stored_action(self.agent, action, decision, executed),
+            reward,
+            s2,
+            term,
+            executed_action=executed,
+            cell=decision.cell,
+        )
+        self.rolling.outcomes.append(info["outcome"])
+        self.rolling.rewards.append(reward)
+        for k in REWARD_TERMS:
+            self.rolling.terms[k].append(info[f"reward/{k}"])
+        self.episode_return += reward
+        if reset_obs is not None:
+            self.episode_returns.append(self.episode_return)
+            self.episode_return = 0.0
+            self.obs = reset_obs
+        else:
+            self.obs = next_obs
+        tu = time.perf_counter()
+        clock.env += tu - te
+        self.learner_count += learn(
+            self.agent, self.buffer, self.rng, t, step + 1, self.learner_sums
+        )
+        clock.update += time.perf_counter() - tu
+        for k, v in decision.metrics.items():
+            self.learner_sums["act/" + k] = self.learner_sums.get("act/" + k, 0.0) + v
+
+    def _record(self, done: int, clock: _Clock) -> dict[str, float]:
+        """Write the metrics record of data step ``done`` and start the next window."""
+        metrics = self.rolling.metrics()
+        n = max(self.learner_count, 1)
+        since = done - clock.logged
+        window = done - clock.paced
+        for k, v in self.learner_sums.items():
+            metrics[k] = v / (since if k.startswith("act/") else n)
+        if self.episode_returns:
+            metrics["rollout/episode_return_mean"] = float(np.mean(self.episode_returns))
+        metrics.update(self._critic_check(done))
+        now = time.perf_counter()
+        metrics["time/steps_per_second"] = (done - self.start_step) / max(now - clock.start, 1e-9)
+        # The since-start average hides a machine that slows down mid-run; this is the pace
+        # of the steps since the last record alone.
+        metrics["time/window_steps_per_second"] = window / max(now - clock.last_record, 1e-9)
+        clock.last_record, clock.paced, clock.logged = now, done, done
+        self._logged = done
+        metrics["time/env_ms"] = 1000 * clock.env / window
+        metrics["time/update_ms"] = 1000 * clock.update / window
+        clock.env = clock.update = 0.0
+        self.learner_sums, self.learner_count = {}, 0
+        self.log.write(done, metrics)
+        return metrics
+
+    def _checkpoint_or_stop(self, done: int, stop: list[int], bar: Any) -> None:
+        """After data step ``done``: checkpoint when due, or checkpoint and stop on a signal.
+
+        Raises:
+            TrainingInterruptedError: a stop was requested (the checkpoint is written first).
+        """
+        t = self.cfg.train
+        if done < t.steps and stop:
+            if bar is not None:
+                bar.close()
+            self.save(done, snapshot_policy=False)
+            self.log.close()
+            raise TrainingInterruptedError(done, self.out)
+        if done % t.checkpoint_every == 0 and done < t.steps:
+            self.save(done)
+        elif (
+            t.checkpoint_minutes > 0
+            and done < t.steps
+            and time.monotonic() - self._last_save >= 60.0 * t.checkpoint_minutes
+        ):
+            self.save(done, snapshot_policy=False)
 
 
 def _postfix(m: dict[str, float]) -> dict[str, str]:

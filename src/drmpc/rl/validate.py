@@ -9,7 +9,7 @@ robot) is NaN too, so the learner and offline training check each transition wit
 :func:`first_nonfinite` before it publishes them, and checkpoints are checked the same way
 when loaded (:mod:`drmpc.policy.checkpoint`).
 
-The bounds (:class:`TransitionLimits`, from an :class:`~drmpc.rl.trainer.ExperimentConfig`)
+The bounds (:class:`TransitionLimits`, from an :class:`~drmpc.rl.config.ExperimentConfig`)
 are physical, and generous, so that no transition the simulator or a robot can produce is
 refused:
 
@@ -111,7 +111,7 @@ def reward_limit(reward: Any) -> float:
 
 
 def transition_limits(cfg: Any) -> TransitionLimits:
-    """The bounds of an :class:`~drmpc.rl.trainer.ExperimentConfig`'s transitions."""
+    """The bounds of an :class:`~drmpc.rl.config.ExperimentConfig`'s transitions."""
     from drmpc.obs.builder import observation_shapes
 
     env, agent = cfg.env, cfg.agent

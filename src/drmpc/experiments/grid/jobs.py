@@ -264,7 +264,7 @@ def _flatten(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
 def _config_diff(saved: Mapping[str, Any], wanted: Mapping[str, Any]) -> list[str]:
     """Dotted fields whose values differ, after normalising both through the dataclasses."""
     from drmpc.core.config_io import from_dict, to_dict
-    from drmpc.rl.trainer import ExperimentConfig
+    from drmpc.rl.config import ExperimentConfig
 
     a = _flatten(to_dict(from_dict(ExperimentConfig, dict(saved), saved=True)))
     b = _flatten(to_dict(from_dict(ExperimentConfig, dict(wanted))))

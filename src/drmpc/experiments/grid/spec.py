@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
-    from drmpc.rl.trainer import ExperimentConfig
+    from drmpc.rl.config import ExperimentConfig
 
 
 TABLE1_MODELS = ("drl", "residual-drl", "dr-mpc", "dr-mpc-ood")
@@ -286,7 +286,7 @@ def _seeds(seeds: int | Iterable[int]) -> list[int]:
 def spec_config(spec: RunSpec, base_overrides: Mapping[str, Any] | None = None) -> ExperimentConfig:
     """The experiment config of ``spec``: defaults, then ``base_overrides``, then its own."""
     from drmpc.core.config_io import apply_overrides
-    from drmpc.rl.trainer import ExperimentConfig, TrainConfig
+    from drmpc.rl.config import ExperimentConfig, TrainConfig
 
     cfg = ExperimentConfig(train=TrainConfig(model=spec.model, steps=spec.steps, seed=spec.seed))
     cfg = apply_overrides(cfg, dict(base_overrides or {}))

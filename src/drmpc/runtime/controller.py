@@ -29,7 +29,6 @@ import math
 import os
 import time
 from collections.abc import Sequence
-from pathlib import Path as FsPath
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -48,7 +47,7 @@ from drmpc.scenario.path import Localisation, Path
 
 if TYPE_CHECKING:
     from drmpc.runtime.wire import PolicyWeights
-from drmpc.runtime.command import BUILTIN_POLICIES, Command, ControllerConfig
+from drmpc.runtime.command import Command, ControllerConfig
 from drmpc.runtime.controller_inputs import (
     _finite_scalar,
     _finite_vector,
@@ -56,6 +55,7 @@ from drmpc.runtime.controller_inputs import (
     load_checkpoint_policy,
     make_path,
     resolve_configs,
+    resolve_policy,
 )
 
 FloatArray = NDArray[np.float64]
@@ -98,40 +98,7 @@ class Controller:
     ):
         self.config = config if config is not None else ControllerConfig()
         c = self.config
-        spec = os.fspath(policy) if isinstance(policy, (str, os.PathLike)) else policy
-        self._checkpoint: CheckpointPolicy | None = None
-        if spec in BUILTIN_POLICIES:
-            self.policy_name = str(spec)
-        elif isinstance(spec, str) and FsPath(spec).is_file():
-            if c.torch_threads is not None:
-                import torch
-
-                torch.set_num_threads(c.torch_threads)
-            self._checkpoint = load_checkpoint_policy(spec, c.device)
-            self.policy_name = spec
-        else:
-            raise ValueError(
-                f"unknown policy {spec!r}: use one of {', '.join(BUILTIN_POLICIES)} "
-                "or the path of a checkpoint written by 'drmpc train'"
-            )
-        if c.explore and self._checkpoint is None:
-            raise ValueError(
-                f"ControllerConfig.explore needs a checkpoint policy; {self.policy_name!r} "
-                "has no stochastic policy to sample"
-            )
-        if c.explore:
-            assert self._checkpoint is not None
-            # Our own stream: the exploring actions depend on explore_seed only.
-            self._checkpoint.agent.act_generator.manual_seed(c.explore_seed)
-        if c.compile and self._checkpoint is not None:
-            try:
-                self._checkpoint.agent.compile_inference()
-            except Exception as exc:  # inductor's errors are long; keep the first line
-                first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
-                raise RuntimeError(
-                    f"compiling the actor of {spec!r} failed ({type(exc).__name__}: {first}); "
-                    "build the controller with ControllerConfig(compile=False)"
-                ) from exc
+        self.policy_name, self._checkpoint = resolve_policy(policy, c)
         self.data_step = 0
         """Data step of the exploration schedule and the OOD threshold (``explore`` only)."""
         self.total_steps: int | None = None
@@ -231,9 +198,7 @@ class Controller:
         """
         if s_hint is not None and not math.isfinite(s_hint):
             raise ValueError(f"s_hint must be finite or None, got {s_hint!r}")
-        self.builder.reset_humans()
-        self._slot_token[:] = -1
-        self._slot_of.clear()
+        self._forget_people()
         self.mpc.reset()
         self._s: float | None = s_hint
         self._goal_reached = False
@@ -431,24 +396,7 @@ class Controller:
         t0: float,
     ) -> Command:
         c = self.config
-        restart = self._need_restart or (
-            gap is not None and gap > c.restart_gap_factor * self.period
-        )
-        if restart:
-            self.builder.reset_humans()
-            self._slot_token[:] = -1
-            self._slot_of.clear()
-            self.builder.reset_robot(pose)
-            self.mpc.reset()
-            self._need_restart = False
-        else:
-            if velocity is None:
-                last = self._last_cmd
-                velocity = np.array([last.v, last.w]) if last is not None else np.zeros(2)
-            self.builder.push_robot(pose, np.clip(velocity, self._low, self._high))
-        self._last_step_t = t
-        self._last_pose_t = t
-
+        restart = self._push_robot(t, pose, velocity, gap)
         loc = self._path.localise(pose[:2], hint_s=self._s)
         self._s = loc.s
         fresh = t - stamp <= c.people_timeout
@@ -480,15 +428,7 @@ class Controller:
             self._last_tick = tick
             return self._stop("stopped_goal_reached", t, t0, gap, loc)
 
-        record: dict[str, Any] = {}
-        if n_people == 0 and c.path_tracking_without_people:
-            mode, action = "path_tracking_no_people", a_mpc
-        else:
-            mode = "policy"
-            action = self._act(obs, a_mpc, record)
-            if not np.all(np.isfinite(action)):
-                mode, action = "fallback_mpc", a_mpc
-        action = np.clip(action, self._low, self._high)
+        mode, action, record = self._decide(obs, a_mpc, n_people)
         cmd = Command(
             v=float(action[0]),
             w=float(action[1]),
@@ -515,6 +455,46 @@ class Controller:
             overridden=cmd.overridden,
         )
         return cmd
+
+    def _push_robot(
+        self, t: float, pose: FloatArray, velocity: FloatArray | None, gap: float | None
+    ) -> bool:
+        """Add the tick's pose to the robot's history; returns whether the histories restarted.
+
+        After a stale pose, or a gap over ``restart_gap_factor`` periods, the people's and the
+        robot's histories and the MPC's warm start begin again from this pose: a state built
+        across the gap would not be one the policy was trained on.
+        """
+        restart = self._need_restart or (
+            gap is not None and gap > self.config.restart_gap_factor * self.period
+        )
+        if restart:
+            self._forget_people()
+            self.builder.reset_robot(pose)
+            self.mpc.reset()
+            self._need_restart = False
+        else:
+            if velocity is None:
+                last = self._last_cmd
+                velocity = np.array([last.v, last.w]) if last is not None else np.zeros(2)
+            self.builder.push_robot(pose, np.clip(velocity, self._low, self._high))
+        self._last_step_t = t
+        self._last_pose_t = t
+        return restart
+
+    def _decide(
+        self, obs: Observation, a_mpc: FloatArray, n_people: int
+    ) -> tuple[str, FloatArray, dict[str, Any]]:
+        """The tick's mode, its action (within the robot's limits) and the decision fields."""
+        record: dict[str, Any] = {}
+        if n_people == 0 and self.config.path_tracking_without_people:
+            mode, action = "path_tracking_no_people", a_mpc
+        else:
+            mode = "policy"
+            action = self._act(obs, a_mpc, record)
+            if not np.all(np.isfinite(action)):
+                mode, action = "fallback_mpc", a_mpc
+        return mode, np.clip(action, self._low, self._high), record
 
     def _act(self, obs: Observation, a_mpc: FloatArray, record: dict[str, Any]) -> FloatArray:
         """The policy's action; fills ``record`` with the decision fields of :class:`Command`."""
@@ -563,6 +543,12 @@ class Controller:
         end = self._path.end_point
         near = math.hypot(float(pose[0] - end[0]), float(pose[1] - end[1])) < r
         return near and loc.s >= self._path.length - r - 1e-9
+
+    def _forget_people(self) -> None:
+        """Empty every person's history and tracker slot."""
+        self.builder.reset_humans()
+        self._slot_token[:] = -1
+        self._slot_of.clear()
 
     def _push_people(self, pose: FloatArray, rows: FloatArray) -> None:
         """Map this tick's people to slots and push their positions into the builder."""

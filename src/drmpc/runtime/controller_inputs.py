@@ -2,7 +2,8 @@
 
 The component configs come from the caller or from the checkpoint, which must agree
 (:func:`resolve_configs`); the taught path from a :class:`~drmpc.scenario.path.Path`, points or
-a scenario file (:func:`make_path`); and every tick's inputs are checked finite and well shaped
+a scenario file (:func:`make_path`); the policy from a built-in name or a checkpoint
+(:func:`resolve_policy`); and every tick's inputs are checked finite and well shaped
 before any state changes.
 """
 
@@ -12,6 +13,7 @@ import dataclasses
 import math
 import os
 from dataclasses import dataclass
+from pathlib import Path as FsPath
 from typing import Any
 
 import numpy as np
@@ -21,7 +23,7 @@ from drmpc.control.mpc_config import MPCConfig
 from drmpc.core.config import CrowdConfig, ObservationConfig, RobotConfig, TerminationConfig
 from drmpc.core.files import CheckpointError
 from drmpc.policy.checkpoint import CheckpointPolicy, load_policy_checkpoint
-from drmpc.runtime.command import _MAX_ID, _SIM_ONLY_FIELDS, ControllerConfig
+from drmpc.runtime.command import _MAX_ID, _SIM_ONLY_FIELDS, BUILTIN_POLICIES, ControllerConfig
 from drmpc.scenario.path import Path
 
 FloatArray = NDArray[np.float64]
@@ -186,3 +188,53 @@ def make_path(
     if not (math.isfinite(width) and width > 0):
         raise ValueError(f"corridor_width must be a positive number, got {corridor_width!r}")
     return out, width
+
+
+def resolve_policy(
+    policy: str | os.PathLike[str], c: ControllerConfig
+) -> tuple[str, CheckpointPolicy | None]:
+    """The controller's policy name and, for a checkpoint, the loaded policy.
+
+    Applies the config's checkpoint settings: torch's thread count before loading, the
+    exploring stream's seed and the compiled inference.
+
+    Raises:
+        ValueError: an unknown policy name, or ``explore`` without a checkpoint.
+        CheckpointError: an unusable checkpoint.
+        RuntimeError: the actor's compilation failed (the first line of its error is kept).
+    """
+    spec = os.fspath(policy) if isinstance(policy, (str, os.PathLike)) else policy
+    checkpoint: CheckpointPolicy | None = None
+    if spec in BUILTIN_POLICIES:
+        name = str(spec)
+    elif isinstance(spec, str) and FsPath(spec).is_file():
+        if c.torch_threads is not None:
+            import torch
+
+            torch.set_num_threads(c.torch_threads)
+        checkpoint = load_checkpoint_policy(spec, c.device)
+        name = spec
+    else:
+        raise ValueError(
+            f"unknown policy {spec!r}: use one of {', '.join(BUILTIN_POLICIES)} "
+            "or the path of a checkpoint written by 'drmpc train'"
+        )
+    if c.explore and checkpoint is None:
+        raise ValueError(
+            f"ControllerConfig.explore needs a checkpoint policy; {name!r} "
+            "has no stochastic policy to sample"
+        )
+    if c.explore:
+        assert checkpoint is not None
+        # Our own stream: the exploring actions depend on explore_seed only.
+        checkpoint.agent.act_generator.manual_seed(c.explore_seed)
+    if c.compile and checkpoint is not None:
+        try:
+            checkpoint.agent.compile_inference()
+        except Exception as exc:  # inductor's errors are long; keep the first line
+            first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+            raise RuntimeError(
+                f"compiling the actor of {spec!r} failed ({type(exc).__name__}: {first}); "
+                "build the controller with ControllerConfig(compile=False)"
+            ) from exc
+    return name, checkpoint

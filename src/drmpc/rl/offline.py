@@ -28,23 +28,23 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 
-from drmpc.core.config_io import from_dict, to_dict
+from drmpc.core.config_io import to_dict
 from drmpc.core.files import atomic_write_json
 from drmpc.policy.store import save_checkpoint
-from drmpc.policy.threads import configure_torch_threads
-from drmpc.rl.agents import Agent
 from drmpc.rl.buffer import ReplayBuffer
-from drmpc.rl.config import ExperimentConfig, validate
+from drmpc.rl.config import ExperimentConfig
 from drmpc.rl.metrics_log import MetricsLog
-from drmpc.rl.provenance import machine_changes, machine_info
-from drmpc.rl.validate import (
-    InvalidTransitionError,
-    check_transition,
-    load_resumable,
-    transition_limits,
+from drmpc.rl.setup import (
+    build_agent,
+    experiment_config,
+    random_state,
+    restore_random,
+    resume_checkpoint,
+    saved_config,
+    start_run,
 )
+from drmpc.rl.validate import InvalidTransitionError, check_transition, transition_limits
 from drmpc.runtime.experience_log import load_transitions, read_metadata
 from drmpc.safety.ood import KNNOODDetector
 
@@ -164,42 +164,35 @@ class OfflineTrainer:
         self.out = Path(out_dir)
         state: dict[str, Any] | None = None
         if resume:
-            cfg_path = self.out / "config.json"
-            if not cfg_path.is_file():
-                raise FileNotFoundError(f"cannot resume: {cfg_path} does not exist")
-            saved = json.loads(cfg_path.read_text())
+            saved = saved_config(self.out)
             offline = saved.pop("offline", None)
             if not isinstance(offline, dict):
-                raise ValueError(f"{cfg_path} is not the config of an offline (--from-log) run")
-            cfg = from_dict(ExperimentConfig, saved, saved=True)
+                raise ValueError(
+                    f"{self.out / 'config.json'} is not the config of an offline (--from-log) run"
+                )
+            cfg = experiment_config(saved)
             logs = [r["path"] for r in offline["logs"]]
             if _log_record(logs) != offline["logs"]:
                 raise ValueError(f"the experience logs of {self.out} changed since the run began")
             updates = int(offline["updates"])
-            ckpt = self.out / "checkpoint.pt"
-            if ckpt.is_file():
-                state = load_resumable(ckpt, kind=STATE_KIND)
-        validate(cfg)
+            state = resume_checkpoint(self.out, STATE_KIND)
+        setup = start_run(cfg, self.out, state)
         for p in logs:
             if not Path(p).is_file():
                 raise FileNotFoundError(f"experience log {p} does not exist")
         self.cfg = cfg
         self.logs = [str(p) for p in logs]
         t = cfg.train
-        configure_torch_threads(t.threads)
-        self.machine = machine_info()
+        self.machine = setup.machine
         #: What differs from the machine that wrote the resumed checkpoint; empty when fresh.
-        self.machine_changes: list[str] = (
-            machine_changes(state.get("machine"), self.machine) if state is not None else []
-        )
-        torch.manual_seed(t.seed)
-        self.rng = np.random.default_rng(t.seed + 7919)
-        self.device = torch.device(t.device)
+        self.machine_changes = setup.machine_changes
+        self.rng = setup.rng
+        self.device = setup.device
         self.buffer = fill_buffer(self.logs, cfg, t.model)
         self.updates = t.updates_per_step * len(self.buffer) if updates is None else int(updates)
         if self.updates < 1:
             raise ValueError(f"the number of updates must be at least 1, got {self.updates}")
-        self.agent = Agent(t.model, cfg.agent, cfg.env.obs, cfg.env.robot, self.device, seed=t.seed)
+        self.agent = build_agent(setup)
         self.done = 0
         self.progress = progress
         self.out.mkdir(parents=True, exist_ok=True)
@@ -213,9 +206,8 @@ class OfflineTrainer:
             )
         else:
             self.agent.load_state_dict(state["agent"])
-            self.rng.bit_generator.state = state["rng"]
-            torch.set_rng_state(state["torch_rng"])
             self.done = int(state["updates_done"])
+            restore_random(self.rng, state)
         self.log = MetricsLog(
             self.out,
             resume_step=self.done if state is not None else None,
@@ -229,8 +221,7 @@ class OfflineTrainer:
                 "kind": STATE_KIND,
                 "updates_done": self.done,
                 "agent": self.agent.state_dict(),
-                "rng": self.rng.bit_generator.state,
-                "torch_rng": torch.get_rng_state(),
+                **random_state(self.rng),
                 "machine": self.machine,
             },
         )

@@ -40,7 +40,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 import zmq
 
 from drmpc.core.config_io import from_dict, to_dict
@@ -48,24 +47,27 @@ from drmpc.core.files import atomic_write_json
 from drmpc.core.names import REMOTE_MODELS
 from drmpc.obs.builder import observation_shapes
 from drmpc.policy.store import save_checkpoint
-from drmpc.policy.threads import configure_torch_threads
-from drmpc.rl.agents import make_agent
 from drmpc.rl.buffer import ReplayBuffer
-from drmpc.rl.config import ExperimentConfig, validate
+from drmpc.rl.config import ExperimentConfig
 from drmpc.rl.inbox import LearnerInbox, WeightsGate, check_streamed
 from drmpc.rl.metrics_log import MetricsLog
-from drmpc.rl.provenance import machine_changes, machine_info
 from drmpc.rl.rolling import Rolling
+from drmpc.rl.setup import (
+    build_agent,
+    experiment_config,
+    random_state,
+    restore_random,
+    resume_checkpoint,
+    saved_config,
+    start_run,
+)
 from drmpc.rl.trainer import learn, policy_payload, refit_ood
-from drmpc.rl.validate import InvalidTransitionError, load_resumable, transition_limits
+from drmpc.rl.validate import InvalidTransitionError, transition_limits
 from drmpc.runtime.link_keys import CurveKeys, allow_only, curve_keys, make_server
 from drmpc.runtime.streaming import endpoints
 from drmpc.runtime.wire import MAX_HEADER_BYTES, PolicyWeights, Transition, encode_weights
 from drmpc.safety.ood import KNNOODDetector
 from drmpc.sim.rewards import REWARD_TERMS
-
-"""Models the actor-learner mode trains (the paper trained DR-MPC on its robot)."""
-
 
 PAPER_PAUSE_EVERY = 500
 """The paper's pause schedule: data collection pauses after every 500 transitions."""
@@ -181,7 +183,7 @@ class LearnerService:
         state: dict[str, Any] | None = None
         if resume:
             cfg, config, state = _resume_state(self.out, config)
-        validate(cfg)
+        setup = start_run(cfg, self.out, state)
         t = cfg.train
         if t.model not in REMOTE_MODELS:
             raise ValueError(
@@ -190,17 +192,12 @@ class LearnerService:
         self.cfg = cfg
         self.config = config or LearnerConfig()
         self.progress = progress
-        configure_torch_threads(t.threads)
-        self.machine = machine_info()
+        self.machine = setup.machine
         #: What differs from the machine that wrote the resumed checkpoint; empty when fresh.
-        self.machine_changes: list[str] = (
-            machine_changes(state.get("machine"), self.machine) if state is not None else []
-        )
-        self.device = torch.device(t.device)
-        torch.manual_seed(t.seed)
-        self.rng = np.random.default_rng(t.seed + 7919)
-        # The agent needs no environment: make_agent reads only the env config.
-        self.agent = make_agent(t.model, cfg.agent, cfg.env, None, self.device)
+        self.machine_changes = setup.machine_changes
+        self.device = setup.device
+        self.rng = setup.rng
+        self.agent = build_agent(setup)
         self.buffer = ReplayBuffer(cfg.env.obs, t.buffer_capacity)
         self.detector = (
             KNNOODDetector(cfg.ood, cfg.agent.network.fused_dim)
@@ -210,12 +207,7 @@ class LearnerService:
         self.expected = observation_shapes(cfg.env.obs)
         self.rolling = Rolling(t.window)
         self.limits = transition_limits(cfg)
-        largest = max(math.prod(s) * d.itemsize for s, d in self.expected.values())
-        if self.config.max_message_bytes < largest:
-            raise ValueError(
-                f"learner max_message_bytes = {self.config.max_message_bytes} is below this "
-                f"run's largest observation array ({largest} bytes)"
-            )
+        _check_message_limit(self.config, self.expected)
         self.inbox = LearnerInbox(self.expected, self.config.robot_address)
         self.gate = WeightsGate()
         self.transitions = 0
@@ -239,6 +231,19 @@ class LearnerService:
         else:
             self._load_state(state)
         atomic_write_json(self.out / "learner.json", to_dict(self.config))
+        self._open_sockets()
+        self.log = MetricsLog(
+            self.out,
+            resume_step=None if state is None else self.transitions,
+            tensorboard=t.tensorboard,
+        )
+
+    def _open_sockets(self) -> None:
+        """Bind the transitions (PULL) and weights (PUB) sockets, CURVE servers when keyed.
+
+        Raises:
+            RuntimeError: an endpoint cannot be bound (the sockets are closed first).
+        """
         keys = self.config.curve()
         self._ctx = zmq.Context()
         # The ZAP handler runs before anything binds: a CURVE server without one lets every
@@ -260,11 +265,6 @@ class LearnerService:
             except zmq.ZMQError as exc:
                 self._close()
                 raise RuntimeError(f"cannot bind {ep}: {exc}") from None
-        self.log = MetricsLog(
-            self.out,
-            resume_step=None if state is None else self.transitions,
-            tensorboard=t.tensorboard,
-        )
 
     @property
     def rejected(self) -> int:
@@ -397,8 +397,7 @@ class LearnerService:
             "agent": self.agent.state_dict(),
             "buffer": self.buffer.state_dict(),
             "detector": self.detector.state_dict() if self.detector is not None else {},
-            "rng": self.rng.bit_generator.state,
-            "torch_rng": torch.get_rng_state(),
+            **random_state(self.rng),
             "rolling": self.rolling.state_dict(),
             "sums": dict(self._sums),
             "count": self._count,
@@ -418,13 +417,12 @@ class LearnerService:
         self.buffer.load_state_dict(s["buffer"])
         if self.detector is not None and s["detector"]:
             self.detector.load_state_dict(s["detector"])
-        self.rng.bit_generator.state = s["rng"]
-        torch.set_rng_state(s["torch_rng"])
         self.rolling.load_state_dict(s["rolling"])
         self._sums, self._count = dict(s["sums"]), int(s["count"])
         self.transitions = self._logged = int(s["step"])
         self.updates = self._updates_at_publish = int(s["updates"])
         self.version, self.weights_bytes = int(s["version"]), int(s["weights_bytes"])
+        restore_random(self.rng, s)
 
     # ------------------------------------------------------------------ the loop
     def serve(self, stop: threading.Event | None = None) -> Path:
@@ -493,6 +491,21 @@ class LearnerService:
         self._ctx.term()
 
 
+def _check_message_limit(
+    config: LearnerConfig, shapes: dict[str, tuple[tuple[int, ...], np.dtype[Any]]]
+) -> None:
+    """Reject a ``max_message_bytes`` below the run's largest observation array.
+
+    ZeroMQ would disconnect the robot on its first transition rather than fail here.
+    """
+    largest = max(math.prod(s) * d.itemsize for s, d in shapes.values())
+    if config.max_message_bytes < largest:
+        raise ValueError(
+            f"learner max_message_bytes = {config.max_message_bytes} is below this "
+            f"run's largest observation array ({largest} bytes)"
+        )
+
+
 def saved_learner_config(out: str | Path, **changes: Any) -> LearnerConfig:
     """The transport settings saved in a run folder's ``learner.json``, fields replaced.
 
@@ -516,6 +529,8 @@ def _resume_state(
     for name in ("config.json", "learner.json", "checkpoint.pt"):
         if not (out / name).is_file():
             raise FileNotFoundError(f"cannot resume: {out / name} does not exist")
-    cfg = from_dict(ExperimentConfig, json.loads((out / "config.json").read_text()), saved=True)
+    cfg = experiment_config(saved_config(out))
     lc = config or saved_learner_config(out)
-    return cfg, lc, load_resumable(out / "checkpoint.pt", kind="learner-state")
+    state = resume_checkpoint(out, "learner-state")
+    assert state is not None  # checked above
+    return cfg, lc, state

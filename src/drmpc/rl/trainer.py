@@ -19,7 +19,6 @@ configures.
 
 from __future__ import annotations
 
-import json
 import time
 from collections import deque
 from collections.abc import Callable
@@ -30,25 +29,31 @@ from typing import Any
 import numpy as np
 import torch
 
-from drmpc.core.config_io import from_dict, to_dict
-from drmpc.core.files import atomic_write_json, remove_stale_temporaries
+from drmpc.core.config_io import to_dict
+from drmpc.core.files import atomic_write_json
 from drmpc.env.config import OUTCOMES
 from drmpc.env.crowd_env import PathCrowdEnv
 from drmpc.env.snapshot import restore, snapshot
 from drmpc.obs.builder import Observation
 from drmpc.policy.acting import Decision
 from drmpc.policy.store import save_checkpoint
-from drmpc.policy.threads import configure_torch_threads
-from drmpc.rl.agents import Agent, make_agent
+from drmpc.rl.agents import Agent
 from drmpc.rl.buffer import ReplayBuffer
-from drmpc.rl.config import ExperimentConfig, TrainConfig, validate
+from drmpc.rl.config import ExperimentConfig, TrainConfig
 from drmpc.rl.diagnostics import critic_check, horizon_steps
 from drmpc.rl.interrupt import TrainingInterruptedError, stop_requests
 from drmpc.rl.metrics_log import MetricsLog
-from drmpc.rl.provenance import machine_changes, machine_info
 from drmpc.rl.rolling import CVMM_COUNTS, DEPART_TOLERANCE, Rolling
+from drmpc.rl.setup import (
+    build_agent,
+    experiment_config,
+    random_state,
+    restore_random,
+    resume_checkpoint,
+    saved_config,
+    start_run,
+)
 from drmpc.rl.transitions import stored_action, stored_end
-from drmpc.rl.validate import load_resumable
 from drmpc.safety.ood import KNNOODDetector
 from drmpc.safety.shield import SafetyShield, ShieldOutcome, make_heuristic, threshold_progress
 from drmpc.sim.rewards import REWARD_TERMS
@@ -201,38 +206,28 @@ class Trainer:
         restart: bool = False,
     ):
         self.out = Path(out_dir)
-        remove_stale_temporaries(self.out)  # left by a kill during a checkpoint write
-        self.start_step = 0
         state: dict[str, Any] | None = None
         if resume:
-            cfg_path = self.out / "config.json"
-            if not cfg_path.is_file():
-                raise FileNotFoundError(f"cannot resume: {cfg_path} does not exist")
-            cfg = from_dict(ExperimentConfig, json.loads(cfg_path.read_text()), saved=True)
-            ckpt = self.out / "checkpoint.pt"
-            if ckpt.is_file():
-                state = load_resumable(ckpt, kind="training-state")
-                self.start_step = int(state["step"])
-            elif not restart:
+            cfg = experiment_config(saved_config(self.out))
+            state = resume_checkpoint(self.out, "training-state")
+            if state is None and not restart:
                 raise FileNotFoundError(
-                    f"cannot resume: {ckpt} does not exist (the run stopped before its first "
-                    "checkpoint); add --restart to start it over from step 0"
+                    f"cannot resume: {self.out / 'checkpoint.pt'} does not exist (the run "
+                    "stopped before its first checkpoint); add --restart to start it over "
+                    "from step 0"
                 )
-        validate(cfg)
+        self.start_step = 0 if state is None else int(state["step"])
+        setup = start_run(cfg, self.out, state)
         self.cfg = cfg
         t = cfg.train
-        configure_torch_threads(t.threads)
-        self.machine = machine_info()
+        self.machine = setup.machine
         #: What differs from the machine that wrote the resumed checkpoint (see
         #: :func:`drmpc.rl.provenance.machine_changes`); empty for a fresh run.
-        self.machine_changes: list[str] = (
-            machine_changes(state.get("machine"), self.machine) if state is not None else []
-        )
-        self.device = torch.device(t.device)
-        torch.manual_seed(t.seed)
-        self.rng = np.random.default_rng(t.seed + 7919)
+        self.machine_changes = setup.machine_changes
+        self.device = setup.device
+        self.rng = setup.rng
         self.env = PathCrowdEnv(t.scenario, cfg.env)
-        self.agent = make_agent(t.model, cfg.agent, cfg.env, self.env, self.device)
+        self.agent = build_agent(setup)
         self.buffer = ReplayBuffer(cfg.env.obs, t.buffer_capacity)
         self.use_ood = t.model == "dr-mpc-ood"
         self.detector = (
@@ -268,8 +263,7 @@ class Trainer:
             "buffer": self.buffer.state_dict(),
             "env": snapshot(self.env),
             "obs": self.obs,
-            "rng": self.rng.bit_generator.state,
-            "torch_rng": torch.get_rng_state(),
+            **random_state(self.rng),
             "detector": self.detector.state_dict() if self.detector is not None else {},
             "rolling": self.rolling.state_dict(),
             "learner_sums": dict(self.learner_sums),
@@ -288,8 +282,6 @@ class Trainer:
         self.buffer.load_state_dict(s["buffer"])
         restore(self.env, s["env"])
         self.obs = s["obs"]
-        self.rng.bit_generator.state = s["rng"]
-        torch.set_rng_state(s["torch_rng"])
         if self.detector is not None and s["detector"]:
             self.detector.load_state_dict(s["detector"])
         self.rolling.load_state_dict(s["rolling"])
@@ -301,6 +293,7 @@ class Trainer:
         self._logged = int(s.get("logged", self.start_step))
         if self.shield.heuristic is not None and s.get("shield"):
             restore(self.shield.heuristic, s["shield"])
+        restore_random(self.rng, s)
         if s.get("cuda_rng") and self.device.type == "cuda":
             torch.cuda.set_rng_state_all(s["cuda_rng"])
 

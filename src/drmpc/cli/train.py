@@ -178,32 +178,7 @@ def cmd_departures(args: argparse.Namespace) -> int:
         summarise_departures,
     )
 
-    for flag, value, hi in (
-        ("--episodes", args.episodes, 10_000),
-        ("--states", args.states, 10**6),
-    ):
-        if not 1 <= value <= hi:
-            raise CLIError(f"{flag} must be in [1, {hi:,}], got {value}")
-    if not 1 <= args.horizon <= 10_000:
-        raise CLIError(f"--horizon must be in [1, 10,000], got {args.horizon}")
-    if not (Path(args.run) / "config.json").is_file():
-        raise CLIError(f"{args.run} is not a run folder (no config.json)")
-    if not 1 <= args.replicates <= 1_000:
-        raise CLIError(f"--replicates must be in [1, 1,000], got {args.replicates}")
-    if not 0 <= args.jitter <= 1.0:
-        raise CLIError(f"--jitter must be in [0, 1] metres, got {args.jitter}")
-    if not 0 <= args.refit_critic <= 10**7:
-        raise CLIError(f"--refit-critic must be in [0, 10,000,000], got {args.refit_critic}")
-    if args.refit_lr is not None and not 0 < args.refit_lr <= 1.0:
-        raise CLIError(f"--refit-lr must be in (0, 1], got {args.refit_lr}")
-    if (args.refit_fresh or args.refit_lr is not None or args.refit_no_q_clip) and not (
-        args.refit_critic
-    ):
-        raise CLIError("--refit-fresh, --refit-lr and --refit-no-q-clip need --refit-critic N")
-    if not 0 <= args.fit_advantage <= 10**6:
-        raise CLIError(f"--fit-advantage must be in [0, 1,000,000], got {args.fit_advantage}")
-    if args.fit_advantage and args.refit_critic:
-        raise CLIError("--fit-advantage and --refit-critic are two different critics: pick one")
+    _check_departure_args(args)
     agent, cfg, buffer = load_training_agent(args.run, with_buffer=args.refit_critic > 0)
     fit: dict[str, float] = {}
     if args.fit_advantage:
@@ -248,7 +223,43 @@ def cmd_departures(args: argparse.Namespace) -> int:
     if args.json:
         print(dumps_json(summary))
         return 0
-    print(f"{args.run}: {summary.get('all', {}).get('states', 0)} departing states")
+    _print_departures(args.run, summary)
+    return 0
+
+
+def _check_departure_args(args: argparse.Namespace) -> None:
+    """Reject ``drmpc departures`` options out of range or that do not go together."""
+    for flag, value, hi in (
+        ("--episodes", args.episodes, 10_000),
+        ("--states", args.states, 10**6),
+    ):
+        if not 1 <= value <= hi:
+            raise CLIError(f"{flag} must be in [1, {hi:,}], got {value}")
+    if not 1 <= args.horizon <= 10_000:
+        raise CLIError(f"--horizon must be in [1, 10,000], got {args.horizon}")
+    if not (Path(args.run) / "config.json").is_file():
+        raise CLIError(f"{args.run} is not a run folder (no config.json)")
+    if not 1 <= args.replicates <= 1_000:
+        raise CLIError(f"--replicates must be in [1, 1,000], got {args.replicates}")
+    if not 0 <= args.jitter <= 1.0:
+        raise CLIError(f"--jitter must be in [0, 1] metres, got {args.jitter}")
+    if not 0 <= args.refit_critic <= 10**7:
+        raise CLIError(f"--refit-critic must be in [0, 10,000,000], got {args.refit_critic}")
+    if args.refit_lr is not None and not 0 < args.refit_lr <= 1.0:
+        raise CLIError(f"--refit-lr must be in (0, 1], got {args.refit_lr}")
+    if (args.refit_fresh or args.refit_lr is not None or args.refit_no_q_clip) and not (
+        args.refit_critic
+    ):
+        raise CLIError("--refit-fresh, --refit-lr and --refit-no-q-clip need --refit-critic N")
+    if not 0 <= args.fit_advantage <= 10**6:
+        raise CLIError(f"--fit-advantage must be in [0, 1,000,000], got {args.fit_advantage}")
+    if args.fit_advantage and args.refit_critic:
+        raise CLIError("--fit-advantage and --refit-critic are two different critics: pick one")
+
+
+def _print_departures(run: str, summary: dict[str, Any]) -> None:
+    """Print the departure check's summary: a row per band, then the correlations."""
+    print(f"{run}: {summary.get('all', {}).get('states', 0)} departing states")
     print("band      states  critic: Q(a)-Q(a_MPC)  world: G(a)-G(a_MPC) [95%]  sign agrees")
     for band, s in summary.items():
         if not isinstance(s, dict) or not s.get("states"):
@@ -271,7 +282,6 @@ def cmd_departures(args: argparse.Namespace) -> int:
         if "correlation_with_mean" in pr:
             r = pr["correlation_with_mean"]
             print(f"correlation of predicted and mean advantage: {r:+.2f}")
-    return 0
 
 
 def add_departures_parser(sub: Any) -> None:

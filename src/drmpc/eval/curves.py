@@ -152,27 +152,7 @@ def plot_training_curves(
     for j, (name, level) in enumerate(sorted((reference_levels or {}).items())):
         axes.flat[0].axhline(level, color=f"C{len(colours) + j}", ls="--", lw=1.2, label=name)
     for ax, (key, title) in zip(axes.flat, panels, strict=False):
-        for model, runs in sorted(by_model.items()):
-            runs_k = [r for r in runs if key in r]
-            if not runs_k:
-                continue
-            n = min(len(r["step"]) for r in runs_k)
-            steps = runs_k[0]["step"][:n]
-            ys = np.stack([r[key][:n] for r in runs_k])
-            with np.errstate(all="ignore"), warnings.catch_warnings():
-                # windows without an ended episode have no rate (NaN): a gap in the line
-                warnings.simplefilter("ignore", RuntimeWarning)
-                mean = np.nanmean(ys, axis=0)
-            if key == "rollout/reward_total":
-                # defined at window ends only: join those points
-                keep = np.isfinite(mean)
-                steps, mean, ys = steps[keep], mean[keep], ys[:, keep]
-            ax.plot(steps, mean, color=colours[model], label=f"{model} ({len(runs_k)})")
-            if len(runs_k) > 1:
-                with warnings.catch_warnings():
-                    warnings.simplefilter("ignore", RuntimeWarning)
-                    sd = np.nanstd(ys, axis=0)
-                ax.fill_between(steps, mean - sd, mean + sd, color=colours[model], alpha=0.2)
+        _draw_panel(ax, key, by_model, colours)
         ax.set_title(title)
         ax.set_xlabel("data steps")
         ax.grid(alpha=0.3)
@@ -186,6 +166,33 @@ def plot_training_curves(
     fig.savefig(out, dpi=110, metadata={"Software": None})
     plt.close(fig)
     return out
+
+
+def _draw_panel(
+    ax: Any, key: str, by_model: Mapping[str, list[dict[str, np.ndarray]]], colours: dict[str, str]
+) -> None:
+    """Draw ``key`` of every model's runs on ``ax``: their mean, and one std band for several."""
+    for model, runs in sorted(by_model.items()):
+        runs_k = [r for r in runs if key in r]
+        if not runs_k:
+            continue
+        n = min(len(r["step"]) for r in runs_k)
+        steps = runs_k[0]["step"][:n]
+        ys = np.stack([r[key][:n] for r in runs_k])
+        with np.errstate(all="ignore"), warnings.catch_warnings():
+            # windows without an ended episode have no rate (NaN): a gap in the line
+            warnings.simplefilter("ignore", RuntimeWarning)
+            mean = np.nanmean(ys, axis=0)
+        if key == "rollout/reward_total":
+            # defined at window ends only: join those points
+            keep = np.isfinite(mean)
+            steps, mean, ys = steps[keep], mean[keep], ys[:, keep]
+        ax.plot(steps, mean, color=colours[model], label=f"{model} ({len(runs_k)})")
+        if len(runs_k) > 1:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)
+                sd = np.nanstd(ys, axis=0)
+            ax.fill_between(steps, mean - sd, mean + sd, color=colours[model], alpha=0.2)
 
 
 def training_return(

@@ -116,7 +116,7 @@ def test_offline_resume_equals_uninterrupted(mpc_log, tmp_path):
     with pytest.raises(KeyboardInterrupt):
         part.run()
     resumed = OfflineTrainer(ExperimentConfig(), [], tmp_path / "part", resume=True, progress=False)
-    assert resumed.done == 10
+    assert resumed.updates_done == 10
     assert resumed.machine_changes == []  # the same machine wrote the checkpoint
     resumed.run()
     a = load_checkpoint(tmp_path / "full/final.pt")["actor"]

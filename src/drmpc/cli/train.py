@@ -120,7 +120,7 @@ def _train_offline(args: argparse.Namespace) -> int:
         )
     eprint(
         f"{len(trainer.buffer)} logged transitions, {trainer.updates} updates "
-        f"({trainer.done} done) into {trainer.out}"
+        f"({trainer.updates_done} done) into {trainer.out}"
     )
     final = trainer.run()
     eprint(f"wrote {final} in {time.perf_counter() - t0:.0f} s")

@@ -193,7 +193,7 @@ class OfflineTrainer:
         if self.updates < 1:
             raise ValueError(f"the number of updates must be at least 1, got {self.updates}")
         self.agent = build_agent(setup)
-        self.done = 0
+        self.updates_done = 0
         self.progress = progress
         self.out.mkdir(parents=True, exist_ok=True)
         if state is None:
@@ -206,11 +206,11 @@ class OfflineTrainer:
             )
         else:
             self.agent.load_state_dict(state["agent"])
-            self.done = int(state["updates_done"])
+            self.updates_done = int(state["updates_done"])
             restore_random(self.rng, state)
         self.log = MetricsLog(
             self.out,
-            resume_step=self.done if state is not None else None,
+            resume_step=self.updates_done if state is not None else None,
             tensorboard=t.tensorboard,
         )
 
@@ -219,7 +219,7 @@ class OfflineTrainer:
             self.out / "checkpoint.pt",
             {
                 "kind": STATE_KIND,
-                "updates_done": self.done,
+                "updates_done": self.updates_done,
                 "agent": self.agent.state_dict(),
                 **random_state(self.rng),
                 "machine": self.machine,
@@ -234,24 +234,27 @@ class OfflineTrainer:
             from tqdm import tqdm
 
             bar = tqdm(
-                total=self.updates, initial=self.done, desc=f"{t.model} offline", unit="update"
+                total=self.updates,
+                initial=self.updates_done,
+                desc=f"{t.model} offline",
+                unit="update",
             )
         sums: dict[str, float] = {}
         count = 0
         t0 = time.perf_counter()
-        while self.done < self.updates:
+        while self.updates_done < self.updates:
             batch = self.buffer.sample(t.batch_size, self.rng)
             for k, v in self.agent.update(batch).items():
                 sums[k] = sums.get(k, 0.0) + float(v)
             count += 1
-            self.done += 1
-            if self.done % t.log_every == 0 or self.done == self.updates:
+            self.updates_done += 1
+            if self.updates_done % t.log_every == 0 or self.updates_done == self.updates:
                 metrics = {k: v / count for k, v in sums.items()}
                 metrics["time/update_ms"] = 1000 * (time.perf_counter() - t0) / count
                 metrics["offline/transitions"] = float(len(self.buffer))
-                self.log.write(self.done, metrics)
+                self.log.write(self.updates_done, metrics)
                 sums, count, t0 = {}, 0, time.perf_counter()
-            if self.done % t.checkpoint_every == 0 and self.done < self.updates:
+            if self.updates_done % t.checkpoint_every == 0 and self.updates_done < self.updates:
                 self._save()
             if bar is not None:
                 bar.update(1)
@@ -261,7 +264,7 @@ class OfflineTrainer:
         payload: dict[str, Any] = {
             "kind": "policy",
             "model": t.model,
-            "step": self.done,
+            "step": self.updates_done,
             "config": to_dict(self.cfg),
             "actor": self.agent.policy_state_dict(),
         }

@@ -343,31 +343,31 @@ class LearnerService:
         if "ood/in_distribution" in tr.info:
             self.rolling.in_dist.append(tr.info["ood/in_distribution"])
             self.rolling.overridden.append(tr.info.get("ood/overridden", 0.0))
-        done = self.transitions + 1
+        steps_done = self.transitions + 1
         tu = time.perf_counter()
-        n = learn(self.agent, self.buffer, self.rng, t, done, self._sums)
+        n = learn(self.agent, self.buffer, self.rng, t, steps_done, self._sums)
         self._timing["update"] += time.perf_counter() - tu
         self.updates += n
         self._count += n
-        self.transitions = done
+        self.transitions = steps_done
         due = self.updates - self._updates_at_publish >= self.config.publish_every
-        # The trainer refits before acting at data step `done`: same buffer, same weights.
-        if self.detector is not None and done % self.cfg.ood.refit_every == 0:
+        # The trainer refits before acting at data step `steps_done`: same buffer, same weights.
+        if self.detector is not None and steps_done % self.cfg.ood.refit_every == 0:
             refit_ood(self.detector, self.agent, self.buffer)
             due = True
         pause = self.config.pause_every
-        if pause > 0 and done % pause == 0:
+        if pause > 0 and steps_done % pause == 0:
             due = True
         if due:
             self.publish()
         # After publishing, so that a checkpoint holds the version the robot has seen.
-        if done % t.log_every == 0 or done == t.steps:
-            self._log(done)
-            self._logged = done
-        if done % t.checkpoint_every == 0 and done < t.steps:
-            self.save(done)
+        if steps_done % t.log_every == 0 or steps_done == t.steps:
+            self._log(steps_done)
+            self._logged = steps_done
+        if steps_done % t.checkpoint_every == 0 and steps_done < t.steps:
+            self.save(steps_done)
 
-    def _log(self, done: int) -> None:
+    def _log(self, steps_done: int) -> None:
         t = self.cfg.train
         m = self.rolling.metrics()
         for k, v in self._sums.items():
@@ -386,7 +386,7 @@ class LearnerService:
             m["time/publish_ms"] = 1000 * self._timing["publish"] / pubs
         self._timing = {"update": 0.0, "publish": 0.0, "publishes": 0.0}
         self._sums, self._count = {}, 0
-        self.log.write(done, m)
+        self.log.write(steps_done, m)
 
     def save(self, step: int) -> None:
         """Write ``checkpoint.pt`` (learner state) and the policy snapshot of ``step``."""

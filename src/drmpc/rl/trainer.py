@@ -114,15 +114,15 @@ def learn(
     buffer: ReplayBuffer,
     rng: np.random.Generator,
     t: TrainConfig,
-    done: int,
+    steps_done: int,
     sums: dict[str, float],
 ) -> int:
-    """The updates that follow data step ``done - 1``; returns how many ran.
+    """The updates that follow data step ``steps_done - 1``; returns how many ran.
 
     None during warm-up (the first ``warmup_steps`` data steps) or while the buffer holds
     fewer than a batch, else ``updates_per_step``. Loss metrics are added to ``sums``.
     """
-    if not (done > t.warmup_steps and len(buffer) >= t.batch_size):
+    if not (steps_done > t.warmup_steps and len(buffer) >= t.batch_size):
         return 0
     for _ in range(t.updates_per_step):
         batch = buffer.sample(t.batch_size, rng)
@@ -333,21 +333,21 @@ class Trainer:
         for k, v in zip(CVMM_COUNTS, answers, strict=True):
             self.rolling.cvmm[k].append(float(v))
 
-    def _critic_check(self, done: int) -> dict[str, float]:
+    def _critic_check(self, steps_done: int) -> dict[str, float]:
         """Q against the realised soft return over the last full window (``critic/*``).
 
-        The window ends :func:`~drmpc.rl.diagnostics.horizon_steps` before ``done`` so that
+        The window ends :func:`~drmpc.rl.diagnostics.horizon_steps` before ``steps_done`` so that
         every scored state has the rewards that make up its return; needs an unwrapped buffer.
         """
         t = self.cfg.train
-        if self.learner_count == 0 or len(self.buffer) != done:
+        if self.learner_count == 0 or len(self.buffer) != steps_done:
             return {}
         h = horizon_steps(self.agent.learner.config.discount)
         return critic_check(
             self.agent,
             self.buffer,
-            done - h - t.window,
-            done - h,
+            steps_done - h - t.window,
+            steps_done - h,
             self.agent.learner.config.discount,
         )
 
@@ -372,17 +372,17 @@ class Trainer:
             if self.detector is not None and step % self.cfg.ood.refit_every == 0:
                 self._refit_ood(step)
             self._data_step(step, clock)
-            done = step + 1
-            early = done in EARLY_LOG_STEPS and done < t.log_every
-            if done % t.log_every == 0 or done == t.steps or early:
-                metrics = self._record(done, clock)
+            steps_done = step + 1
+            early = steps_done in EARLY_LOG_STEPS and steps_done < t.log_every
+            if steps_done % t.log_every == 0 or steps_done == t.steps or early:
+                metrics = self._record(steps_done, clock)
                 if bar is not None:
                     bar.set_postfix(_postfix(metrics), refresh=False)
                 if on_step is not None:
-                    on_step(done, metrics)
+                    on_step(steps_done, metrics)
             if bar is not None:
                 bar.update(1)
-            self._checkpoint_or_stop(done, stop, bar)
+            self._checkpoint_or_stop(steps_done, stop, bar)
         if bar is not None:
             bar.close()
         self.save(t.steps)
@@ -450,52 +450,54 @@ class Trainer:
         for k, v in decision.metrics.items():
             self.learner_sums["act/" + k] = self.learner_sums.get("act/" + k, 0.0) + v
 
-    def _record(self, done: int, clock: _Clock) -> dict[str, float]:
-        """Write the metrics record of data step ``done`` and start the next window."""
+    def _record(self, steps_done: int, clock: _Clock) -> dict[str, float]:
+        """Write the metrics record of data step ``steps_done`` and start the next window."""
         metrics = self.rolling.metrics()
         n = max(self.learner_count, 1)
-        since = done - clock.logged
-        window = done - clock.paced
+        since = steps_done - clock.logged
+        window = steps_done - clock.paced
         for k, v in self.learner_sums.items():
             metrics[k] = v / (since if k.startswith("act/") else n)
         if self.episode_returns:
             metrics["rollout/episode_return_mean"] = float(np.mean(self.episode_returns))
-        metrics.update(self._critic_check(done))
+        metrics.update(self._critic_check(steps_done))
         now = time.perf_counter()
-        metrics["time/steps_per_second"] = (done - self.start_step) / max(now - clock.start, 1e-9)
+        metrics["time/steps_per_second"] = (steps_done - self.start_step) / max(
+            now - clock.start, 1e-9
+        )
         # The since-start average hides a machine that slows down mid-run; this is the pace
         # of the steps since the last record alone.
         metrics["time/window_steps_per_second"] = window / max(now - clock.last_record, 1e-9)
-        clock.last_record, clock.paced, clock.logged = now, done, done
-        self._logged = done
+        clock.last_record, clock.paced, clock.logged = now, steps_done, steps_done
+        self._logged = steps_done
         metrics["time/env_ms"] = 1000 * clock.env / window
         metrics["time/update_ms"] = 1000 * clock.update / window
         clock.env = clock.update = 0.0
         self.learner_sums, self.learner_count = {}, 0
-        self.log.write(done, metrics)
+        self.log.write(steps_done, metrics)
         return metrics
 
-    def _checkpoint_or_stop(self, done: int, stop: list[int], bar: Any) -> None:
-        """After data step ``done``: checkpoint when due, or checkpoint and stop on a signal.
+    def _checkpoint_or_stop(self, steps_done: int, stop: list[int], bar: Any) -> None:
+        """After data step ``steps_done``: checkpoint when due, or checkpoint and stop on a signal.
 
         Raises:
             TrainingInterruptedError: a stop was requested (the checkpoint is written first).
         """
         t = self.cfg.train
-        if done < t.steps and stop:
+        if steps_done < t.steps and stop:
             if bar is not None:
                 bar.close()
-            self.save(done, snapshot_policy=False)
+            self.save(steps_done, snapshot_policy=False)
             self.log.close()
-            raise TrainingInterruptedError(done, self.out)
-        if done % t.checkpoint_every == 0 and done < t.steps:
-            self.save(done)
+            raise TrainingInterruptedError(steps_done, self.out)
+        if steps_done % t.checkpoint_every == 0 and steps_done < t.steps:
+            self.save(steps_done)
         elif (
             t.checkpoint_minutes > 0
-            and done < t.steps
+            and steps_done < t.steps
             and time.monotonic() - self._last_save >= 60.0 * t.checkpoint_minutes
         ):
-            self.save(done, snapshot_policy=False)
+            self.save(steps_done, snapshot_policy=False)
 
 
 def _postfix(m: dict[str, float]) -> dict[str, str]:

@@ -247,7 +247,7 @@ def evaluate(policy: StressPolicy, scenario: str, episodes: int, seed: int) -> d
     return out
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class _Job:
     policy: StressPolicy
     scenario: str
@@ -307,7 +307,9 @@ def _jobs(
             if read_eval(path, meta) is not None:
                 done.append((p.key, s))
             else:
-                todo.append(_Job(p, s, episodes, seed, path, meta))
+                todo.append(
+                    _Job(policy=p, scenario=s, episodes=episodes, seed=seed, path=path, meta=meta)
+                )
     return todo, done
 
 

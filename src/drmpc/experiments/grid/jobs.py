@@ -29,9 +29,12 @@ from drmpc.experiments.grid.spec import (
 )
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class _Job:
-    """Everything a worker process needs for one run or baseline (picklable)."""
+    """Everything a worker process needs for one run or baseline (picklable).
+
+    Keyword-only: nine fields, several of one type, are too many to pass by position.
+    """
 
     run_id: str
     name: str
@@ -318,15 +321,15 @@ def _plan_run(
     else:
         action = "fresh"
     job = _Job(
-        spec.run_id,
-        spec.name,
-        path,
-        action,
-        "",
-        wanted if action == "fresh" else None,
-        eval_env,
-        eval_meta,
-        verbose,
+        run_id=spec.run_id,
+        name=spec.name,
+        path=path,
+        action=action,
+        policy="",
+        config=wanted if action == "fresh" else None,
+        eval_env=eval_env,
+        eval_meta=eval_meta,
+        verbose=verbose,
     )
     return job, None
 

@@ -163,7 +163,18 @@ def _plan_grid(
         if _eval_matches(path, eval_meta, base_env):
             done[b] = RunResult(b, b, path, "skipped")
         else:
-            jobs.append(_Job(b, b, path, "baseline", b, None, base_env, eval_meta, verbose))
+            baseline = _Job(
+                run_id=b,
+                name=b,
+                path=path,
+                action="baseline",
+                policy=b,
+                config=None,
+                eval_env=base_env,
+                eval_meta=eval_meta,
+                verbose=verbose,
+            )
+            jobs.append(baseline)
     copies: list[tuple[RunSpec, Path]] = []
     for spec in specs:
         job, result = _plan_run(spec, root, base_overrides, eval_meta, verbose)

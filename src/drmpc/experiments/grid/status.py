@@ -31,7 +31,7 @@ from drmpc.experiments.grid.spec import (
 )
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class RunStatus:
     """Where one run (or baseline) of a grid stands, read from its folder without changing it.
 
@@ -146,7 +146,16 @@ def _baseline_status(path: Path, name: str, meta: Mapping[str, Any]) -> RunStatu
     """The status of baseline ``name``: complete (with its success rate) or not started."""
     done = _eval_matches(path, meta)
     sr = (_read_json(path / EVAL_FILE) or {}).get("sr") if done else None
-    return RunStatus(name, "complete" if done else "not started", 0, 0, 0, 0.0, None, sr)
+    return RunStatus(
+        run_id=name,
+        state="complete" if done else "not started",
+        step=0,
+        logged_step=0,
+        steps=0,
+        train_seconds=0.0,
+        remaining_seconds=None,
+        sr=sr,
+    )
 
 
 def _find_run(
@@ -210,14 +219,14 @@ def _run_status(found: _Found, typical: float | None, root: Path) -> RunStatus:
     if found.state == "complete":
         sr = (_read_json(root / "runs" / spec.run_id / EVAL_FILE) or {}).get("sr")
     return RunStatus(
-        spec.run_id,
-        found.state,
-        found.step,
-        found.logged_step,
-        spec.steps,
-        found.seconds,
-        remaining,
-        sr,
-        found.detail,
-        found.discarded,
+        run_id=spec.run_id,
+        state=found.state,
+        step=found.step,
+        logged_step=found.logged_step,
+        steps=spec.steps,
+        train_seconds=found.seconds,
+        remaining_seconds=remaining,
+        sr=sr,
+        detail=found.detail,
+        discarded_seconds=found.discarded,
     )

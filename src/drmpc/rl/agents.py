@@ -16,15 +16,14 @@ import torch
 from drmpc.core.config import ObservationConfig, RobotConfig
 from drmpc.obs.builder import Observation
 from drmpc.policy.acting import ActorConfig, Decision, PolicyActor
-from drmpc.policy.config import DRMPCConfig, NaiveDRLConfig, NetworkConfig, ResidualDRLConfig
 from drmpc.policy.networks import DRMPCActor, DRMPCCritic, NaiveDRLActor, ResidualDRLActor
 from drmpc.rl.buffer import ReplayBatch, batch_to_torch
 from drmpc.rl.dsac import DSACConfig, DSACLearner, SACConfig, SACLearner
 
 
 @dataclass(frozen=True)
-class AgentConfig:
-    """Networks and learners of every model kind.
+class AgentConfig(ActorConfig):
+    """Networks and learners of every model kind: the actors' settings plus the learners'.
 
     Attributes:
         network: layer sizes shared by actors and critics (ref).
@@ -35,17 +34,13 @@ class AgentConfig:
         sac: the SAC learner of the baselines.
     """
 
-    network: NetworkConfig = field(default_factory=NetworkConfig)
-    drmpc: DRMPCConfig = field(default_factory=DRMPCConfig)
-    naive: NaiveDRLConfig = field(default_factory=NaiveDRLConfig)
-    residual: ResidualDRLConfig = field(default_factory=ResidualDRLConfig)
     dsac: DSACConfig = field(default_factory=DSACConfig)
     sac: SACConfig = field(default_factory=SACConfig)
 
     @property
     def actor(self) -> ActorConfig:
-        """The actor networks' part of this configuration."""
-        return ActorConfig(self.network, self.drmpc, self.naive, self.residual)
+        """The actor networks' part of this configuration (what a policy checkpoint needs)."""
+        return ActorConfig(**{name: getattr(self, name) for name in ActorConfig.field_names()})
 
 
 class Agent(PolicyActor):

@@ -127,7 +127,7 @@ def test_transition_checked_against_the_learner_layout():
 def _weights(model="dr-mpc-ood"):
     cfg = ExperimentConfig(train=TrainConfig(model=model))
     torch.manual_seed(0)
-    agent = make_agent(model, cfg.agent, cfg.env, None, torch.device("cpu"))
+    agent = make_agent(model, cfg.agent, cfg.env, torch.device("cpu"))
     det = KNNOODDetector(cfg.ood)
     det.fit(np.random.default_rng(0).normal(size=(30, 64)), np.ones((30, 64)))
     return (

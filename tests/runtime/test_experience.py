@@ -226,7 +226,7 @@ def test_goal_is_a_terminal_transition_with_a_state():
 def ood_checkpoint(tmp_path_factory):
     cfg = ExperimentConfig(train=TrainConfig(model="dr-mpc-ood", steps=100))
     torch.manual_seed(0)
-    agent = make_agent("dr-mpc-ood", cfg.agent, cfg.env, None, torch.device("cpu"))
+    agent = make_agent("dr-mpc-ood", cfg.agent, cfg.env, torch.device("cpu"))
     # An untrained actor's alpha is clipped to 0 nearly everywhere (beta_0 = -0.8), so every
     # cell executes a_MPC; random weights give blends that differ from cell to cell.
     gen = torch.Generator().manual_seed(0)

@@ -96,9 +96,7 @@ class Agent(PolicyActor):
         self.act_generator.set_state(state["act_generator"])
 
 
-def make_agent(
-    kind: str, config: AgentConfig, env_config: Any, env: Any, device: torch.device
-) -> Agent:
-    """The agent of a model kind for an environment (seeded by the caller's torch seed)."""
+def make_agent(kind: str, config: AgentConfig, env_config: Any, device: torch.device) -> Agent:
+    """The agent of a model kind for an environment's config (seeded by the caller's torch seed)."""
     seed = int(torch.initial_seed()) % (2**31)
     return Agent(kind, config, env_config.obs, env_config.robot, device, seed)

@@ -96,7 +96,7 @@ class SimActor:
             cfg = from_dict(ExperimentConfig, w.config)
             env = PathCrowdEnv(self.scenario or cfg.train.scenario, cfg.env)
             torch.manual_seed(self.seed)
-            agent = make_agent(w.model, cfg.agent, cfg.env, env, self.device)
+            agent = make_agent(w.model, cfg.agent, cfg.env, self.device)
             detector = (
                 KNNOODDetector(cfg.ood, cfg.agent.network.fused_dim)
                 if w.model == "dr-mpc-ood"

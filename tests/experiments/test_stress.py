@@ -19,11 +19,13 @@ from drmpc.experiments.stress_table import cell, collect, wilson, write_stress_t
 from drmpc.rl.provenance import machine_info
 from drmpc.scenario.spec import STRESS_SCENARIOS
 
-CKPT = "results/table1/runs/dr-mpc-ood-seed0/final.pt"
-
-
-def test_policies_rows_and_keys():
-    ps = parse_policies(["mpc", "heuristic-nearest", CKPT, f"{CKPT}:heuristic.rule=nearest"])
+def test_policies_rows_and_keys(tmp_path):
+    # A checkpoint's row and key come from its path in a grid (table1/runs/<run>/final.pt);
+    # its contents are not read, so an empty file in that layout stands in for one.
+    ckpt = tmp_path / "table1" / "runs" / "dr-mpc-ood-seed0" / "final.pt"
+    ckpt.parent.mkdir(parents=True)
+    ckpt.write_bytes(b"")
+    ps = parse_policies(["mpc", "heuristic-nearest", str(ckpt), f"{ckpt}:heuristic.rule=nearest"])
     assert [p.row for p in ps] == [
         "mpc",
         "heuristic-nearest",

@@ -9,9 +9,7 @@ from drmpc.core.config import ObservationConfig
 from drmpc.core.files import read_metrics
 from drmpc.env.config import EnvConfig
 from drmpc.env.crowd_env import PathCrowdEnv
-from drmpc.policy.config import NetworkConfig
 from drmpc.policy.store import load_checkpoint, save_checkpoint
-from drmpc.rl.agents import AgentConfig
 from drmpc.rl.offline import OfflineTrainer, fill_buffer
 from drmpc.rl.trainer import ExperimentConfig, TrainConfig
 from drmpc.runtime.experience_log import (
@@ -19,8 +17,7 @@ from drmpc.runtime.experience_log import (
     load_transitions,
     read_metadata,
 )
-
-TINY_AGENT = AgentConfig(network=NetworkConfig.tiny())
+from support.agents import TINY_AGENT
 
 SCENARIO = "examples/scenarios/empty/line-up.yaml"
 

@@ -3,9 +3,7 @@ import json
 import torch
 
 from drmpc.cli import main
-from drmpc.policy.config import NetworkConfig
 from drmpc.policy.store import load_checkpoint, save_checkpoint
-from drmpc.rl.agents import AgentConfig
 from drmpc.rl.provenance import (
     NUMERIC_FIELDS,
     _cpuinfo,
@@ -14,8 +12,7 @@ from drmpc.rl.provenance import (
     machine_label,
 )
 from drmpc.rl.trainer import ExperimentConfig, TrainConfig, Trainer
-
-TINY_AGENT = AgentConfig(network=NetworkConfig.tiny())
+from support.agents import TINY_AGENT
 
 
 def test_cpuinfo_reads_the_first_processor_only(tmp_path):

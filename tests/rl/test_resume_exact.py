@@ -18,13 +18,10 @@ import pytest
 import torch
 
 from drmpc.core.files import read_metrics
-from drmpc.policy.config import NetworkConfig
 from drmpc.policy.store import load_checkpoint
-from drmpc.rl.agents import AgentConfig
 from drmpc.rl.trainer import ExperimentConfig, TrainConfig, Trainer
 from drmpc.safety.ood import OODConfig
-
-TINY_AGENT = AgentConfig(network=NetworkConfig.tiny())
+from support.agents import TINY_AGENT
 
 # Wall-clock values: the MPC's solve time in the simulator snapshot, the machine description.
 UNTIMED = ("solve_time", "machine")

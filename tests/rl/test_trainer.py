@@ -9,12 +9,9 @@ from drmpc.core.files import CheckpointError, read_metrics
 from drmpc.env.crowd_env import PathCrowdEnv
 from drmpc.eval.policies import make_policy
 from drmpc.policy.checkpoint import load_policy
-from drmpc.policy.config import NetworkConfig
 from drmpc.policy.store import load_checkpoint
-from drmpc.rl.agents import AgentConfig
 from drmpc.rl.trainer import ExperimentConfig, TrainConfig, Trainer
-
-TINY_AGENT = AgentConfig(network=NetworkConfig.tiny())
+from support.agents import TINY_AGENT
 
 
 def small(model="dr-mpc", steps=120, **kw):

@@ -21,13 +21,10 @@ from drmpc.cli import main
 from drmpc.core.files import CheckpointError
 from drmpc.env.crowd_env import PathCrowdEnv
 from drmpc.policy.checkpoint import load_policy_checkpoint
-from drmpc.policy.config import NetworkConfig
 from drmpc.policy.store import load_checkpoint, save_checkpoint
-from drmpc.rl.agents import AgentConfig
 from drmpc.rl.trainer import ExperimentConfig, TrainConfig, Trainer
 from drmpc.runtime.experience_log import ExperienceLogWriter, load_transitions
-
-TINY_AGENT = AgentConfig(network=NetworkConfig.tiny())
+from support.agents import TINY_AGENT
 
 SCENARIO = "examples/scenarios/empty/line-up.yaml"
 

@@ -9,15 +9,12 @@ from drmpc.core.config import ObservationConfig, RobotConfig
 from drmpc.core.files import CheckpointError
 from drmpc.env.crowd_env import PathCrowdEnv
 from drmpc.eval.policies import make_policy
-from drmpc.policy.config import NetworkConfig
-from drmpc.rl.agents import AgentConfig
 from drmpc.rl.trainer import ExperimentConfig, TrainConfig, Trainer
 from drmpc.runtime import Command, Controller, ControllerConfig
 from drmpc.runtime.command import MODES
 from drmpc.runtime.controller import load_checkpoint_policy
 from drmpc.scenario.path import Path
-
-TINY_AGENT = AgentConfig(network=NetworkConfig.tiny())
+from support.agents import TINY_AGENT
 
 DT = 0.25
 LINE = [[0.0, 0.0], [10.0, 0.0]]

@@ -20,13 +20,13 @@ import pytest
 import torch
 import zmq
 import zmq.auth
-from test_learner_guard import STEPS, cfg_tiny, free_tcp_port, good_transition
 from zmq.auth.thread import AuthenticationThread
 
 from drmpc.cli import main
 from drmpc.rl.remote import LearnerConfig, LearnerService, saved_learner_config
 from drmpc.runtime.link_keys import generate_keys, load_key_pair, load_public_key
 from drmpc.runtime.streaming import RobotLink, StreamConfig
+from support.learner import STEPS, cfg_tiny, free_tcp_port, good_transition
 
 
 @pytest.fixture

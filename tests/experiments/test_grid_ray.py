@@ -5,20 +5,19 @@ import time
 
 import pytest
 
-# tests/experiments is on sys.path (pytest's rootdir mode)
-from test_grid import FAST, STEPS, with_fast
-
 from drmpc.cli import main
 from drmpc.core.files import read_metrics
 from drmpc.experiments.grid import RunSpec, run_grid, spec_config, table1_grid
 from drmpc.rl.trainer import Trainer
+from support.grid import FAST, STEPS, with_fast
+
+# Skipped cleanly (not a collection error) where the ray extra is not installed; nothing
+# above imports Ray.
+ray = pytest.importorskip("ray", reason="the ray extra is not installed")
 
 SPECS = table1_grid(1, STEPS, ["drl", "dr-mpc-ood"])
 BROKEN = RunSpec("broken", "dr-mpc", 0, STEPS, (("train.scenario", "no-such-scenario"),))
 GRID = {"name": "table1", "eval_episodes": 2, "base_overrides": FAST, "verbose": False}
-
-# Skipped cleanly (not a collection error) where the ray extra is not installed.
-ray = pytest.importorskip("ray", reason="the ray extra is not installed")
 
 
 class KilledError(Exception):

@@ -1,6 +1,5 @@
 import numpy as np
 import pytest
-from _obs import DT, H, make_obs, walker  # noqa: E402, F401
 
 from drmpc.core.config import TerminationConfig
 from drmpc.core.geometry import unicycle_arc
@@ -12,6 +11,7 @@ from drmpc.safety.cvmm import (
     distance_to_polyline,
     robot_rollout,
 )
+from support.obs import DT, H, make_obs, walker
 
 STRAIGHT = (1.0, 0.0)
 STOP = (0.0, 0.0)

@@ -4,7 +4,6 @@ import dataclasses
 
 import numpy as np
 import pytest
-from _obs import H, make_obs, walker  # noqa: E402
 
 from drmpc.cli import main
 from drmpc.core.config_io import apply_overrides
@@ -15,6 +14,7 @@ from drmpc.eval.runner import evaluation_seeds
 from drmpc.safety.cvmm import cvmm_check
 from drmpc.safety.detour import DetourConfig, HeuristicOptions
 from drmpc.safety.heuristic import REFERENCE_BACKUP_ACTIONS, HeuristicConfig, HeuristicPolicy
+from support.obs import H, make_obs, walker
 
 BACKUPS = np.array(REFERENCE_BACKUP_ACTIONS)
 

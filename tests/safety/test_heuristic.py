@@ -1,6 +1,5 @@
 import numpy as np
 import pytest
-from _obs import DT, H, make_obs, walker  # noqa: E402, F401
 
 from drmpc.core.config import CrowdConfig, RobotConfig, TerminationConfig
 from drmpc.safety.cvmm import CVMMConfig, cvmm_check, cvmm_evaluate
@@ -11,6 +10,7 @@ from drmpc.safety.heuristic import (
     heuristic_action,
     safety_filter,
 )
+from support.obs import make_obs, walker
 
 BACKUPS = np.array(REFERENCE_BACKUP_ACTIONS)
 HEAD_ON = [walker((3.0, 0.0), (-1.0, 0.0))]

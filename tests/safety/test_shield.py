@@ -3,13 +3,13 @@ import sys
 
 import numpy as np
 import pytest
-from _obs import make_obs, walker  # noqa: E402
 
 from drmpc.core.config import RobotConfig, TerminationConfig
 from drmpc.safety.cvmm import cvmm_check
 from drmpc.safety.heuristic import REFERENCE_BACKUP_ACTIONS, HeuristicPolicy
 from drmpc.safety.ood import KNNOODDetector, OODConfig
 from drmpc.safety.shield import SafetyShield, make_heuristic, threshold_progress
+from support.obs import make_obs, walker
 
 D = 64
 HEAD_ON = [walker((3.0, 0.0), (-1.0, 0.0))]

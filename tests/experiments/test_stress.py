@@ -19,6 +19,7 @@ from drmpc.experiments.stress_table import cell, collect, wilson, write_stress_t
 from drmpc.rl.provenance import machine_info
 from drmpc.scenario.spec import STRESS_SCENARIOS
 
+
 def test_policies_rows_and_keys(tmp_path):
     # A checkpoint's row and key come from its path in a grid (table1/runs/<run>/final.pt);
     # its contents are not read, so an empty file in that layout stands in for one.

@@ -43,7 +43,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{args.checkpoint}: {len(vectors)} indexed states, newest {args.holdout} queried")
     for squared in (False, True):
         cfg = dataclasses.replace(policy.detector.config, compare_squared_distance=squared)
-        det = KNNOODDetector(cfg)
+        det = KNNOODDetector(cfg, dim=policy.detector.dim)
         det.load_state_dict({"vectors": older, "pair_distance": state["pair_distance"]})
         ident = det.is_in_distribution(newest, args.progress)
         kth = det.kth_distance(newest)

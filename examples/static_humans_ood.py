@@ -25,10 +25,10 @@ from typing import Any
 
 import numpy as np
 
+from drmpc.env.crowd_env import PathCrowdEnv
 from drmpc.eval.runner import run_episodes, summarise
 from drmpc.policy.checkpoint import CheckpointError, load_policy
 from drmpc.safety.shield import SafetyShield
-from drmpc.env.crowd_env import PathCrowdEnv
 
 STATIC = Path(__file__).resolve().parent / "scenarios" / "line-up-static.yaml"
 NEAR = 1.5

@@ -48,14 +48,10 @@ def _tiny_train(model: str, steps: int) -> TrainConfig:
 def tiny_ood_run(tmp_path_factory: pytest.TempPathFactory) -> TrainedRun:
     """A ``dr-mpc-ood`` run whose OOD index was refitted during training (at 25 and 50).
 
-    The fused embedding keeps its default width (64, which ``examples/ood_id_fraction.py``
-    assumes when it rebuilds a detector); K is 10 so that the index holds K-th neighbours.
+    K is 10 so that the index holds K-th neighbours.
     """
-    agent = dataclasses.replace(
-        TINY_AGENT, network=dataclasses.replace(TINY_AGENT.network, fused_dim=64)
-    )
     cfg = ExperimentConfig(
-        train=_tiny_train("dr-mpc-ood", 60), ood=OODConfig(k=10, refit_every=25), agent=agent
+        train=_tiny_train("dr-mpc-ood", 60), ood=OODConfig(k=10, refit_every=25), agent=TINY_AGENT
     )
     return _train(tmp_path_factory.mktemp("tiny-runs"), cfg)
 

@@ -9,9 +9,7 @@ from drmpc.core.config import ObservationConfig
 from drmpc.core.files import read_metrics
 from drmpc.env.config import EnvConfig
 from drmpc.env.crowd_env import PathCrowdEnv
-from drmpc.policy.config import NetworkConfig
 from drmpc.policy.store import load_checkpoint, save_checkpoint
-from drmpc.rl.agents import AgentConfig
 from drmpc.rl.offline import OfflineTrainer, fill_buffer
 from drmpc.rl.trainer import ExperimentConfig, TrainConfig
 from drmpc.runtime.experience_log import (
@@ -19,8 +17,7 @@ from drmpc.runtime.experience_log import (
     load_transitions,
     read_metadata,
 )
-
-TINY_AGENT = AgentConfig(network=NetworkConfig.tiny())
+from support.agents import TINY_AGENT
 
 SCENARIO = "examples/scenarios/empty/line-up.yaml"
 
@@ -116,7 +113,7 @@ def test_offline_resume_equals_uninterrupted(mpc_log, tmp_path):
     with pytest.raises(KeyboardInterrupt):
         part.run()
     resumed = OfflineTrainer(ExperimentConfig(), [], tmp_path / "part", resume=True, progress=False)
-    assert resumed.done == 10
+    assert resumed.updates_done == 10
     assert resumed.machine_changes == []  # the same machine wrote the checkpoint
     resumed.run()
     a = load_checkpoint(tmp_path / "full/final.pt")["actor"]

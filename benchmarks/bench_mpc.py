@@ -28,7 +28,7 @@ from drmpc.control.mpc import MPCTracker  # noqa: E402
 from drmpc.control.mpc_config import MPCConfig  # noqa: E402
 from drmpc.core.config import RobotConfig  # noqa: E402
 from drmpc.core.geometry import unicycle_arc, wrap_scalar  # noqa: E402
-from drmpc.scenario.path import Path  # noqa: E402
+from drmpc.scenario.path import ReferencePath  # noqa: E402
 
 DT = 0.25
 
@@ -44,10 +44,10 @@ def _circle(radius, start_angle, ccw, n=200):
     return np.column_stack([radius * np.cos(t), radius * np.sin(t)])
 
 
-def scenarios() -> list[tuple[str, Path, tuple[float, float, float] | None, list]]:
+def scenarios() -> list[tuple[str, ReferencePath, tuple[float, float, float] | None, list]]:
     """(name, path, start pose or None for the path start, straight arclength intervals)."""
-    up = Path([[0.0, -4.0], [0.0, 4.0]])
-    down = Path([[0.0, 4.0], [0.0, -4.0]])
+    up = ReferencePath([[0.0, -4.0], [0.0, 4.0]])
+    down = ReferencePath([[0.0, 4.0], [0.0, -4.0]])
     s_pts = np.vstack(
         [
             [[0.0, 0.0]],
@@ -56,23 +56,23 @@ def scenarios() -> list[tuple[str, Path, tuple[float, float, float] | None, list
             [[8.0, 4.0]],
         ]
     )
-    s_curve = Path(s_pts)
-    hairpin = Path(
+    s_curve = ReferencePath(s_pts)
+    hairpin = ReferencePath(
         np.vstack([[[-2.0, -1.0]], _arc((3.0, 0.0), 1.0, -np.pi / 2, np.pi / 2), [[-2.0, 1.0]]])
     )
-    loop = Path([[0.0, 0.0], [5.0, 0.0], [5.0, 3.0], [0.0, 3.0]], closed=True)
+    loop = ReferencePath([[0.0, 0.0], [5.0, 0.0], [5.0, 3.0], [0.0, 3.0]], closed=True)
     corners = [[0.0, 0.0], [4.0, 0.0], [0.5, 1.5], [4.5, 3.0]]
     return [
-        ("paper circle cw r=4", Path(_circle(4.0, -np.pi / 2, False)), None, []),
+        ("paper circle cw r=4", ReferencePath(_circle(4.0, -np.pi / 2, False)), None, []),
         ("paper straight up", up, None, [(0.0, up.length)]),
-        ("paper circle ccw r=4", Path(_circle(4.0, np.pi / 2, True)), None, []),
+        ("paper circle ccw r=4", ReferencePath(_circle(4.0, np.pi / 2, True)), None, []),
         ("paper straight down", down, None, [(0.0, down.length)]),
         ("S-curve (2 arcs r=2)", s_curve, None, [(0.0, 2.0), (2.0 + 2 * np.pi, s_curve.length)]),
         ("hairpin r=1", hairpin, None, [(0.0, 5.0), (5.0 + np.pi, hairpin.length)]),
         ("closed loop 5x3 rectangle", loop, None, [(0.0, loop.length)]),
         ("behind: facing away at start", up, (0.0, -4.0, -np.pi / 2), [(0.0, up.length)]),
         ("behind: 1 m past start, facing back", up, (0.0, -3.0, -np.pi / 2), [(0.0, up.length)]),
-        ("sharp corners (~160 deg)", Path(np.array(corners)), None, []),
+        ("sharp corners (~160 deg)", ReferencePath(np.array(corners)), None, []),
     ]
 
 
@@ -91,7 +91,7 @@ class LoopStats:
 
 
 def closed_loop(
-    path: Path,
+    path: ReferencePath,
     start: tuple[float, float, float] | None,
     straights: list,
     config: MPCConfig,

@@ -12,7 +12,7 @@ from drmpc.control.mpc import MPCTracker
 from drmpc.control.mpc_config import MPCConfig, MPCResult
 from drmpc.core.config import RobotConfig
 from drmpc.core.geometry import unicycle_arc, wrap_scalar
-from drmpc.scenario.path import Path
+from drmpc.scenario.path import ReferencePath
 
 DT = 0.25
 GOAL_RADIUS = 0.3  # env success region (TerminationConfig.goal_radius)
@@ -34,7 +34,7 @@ def arc(center, radius, a0, a1, n=60):
     return np.column_stack([center[0] + radius * np.cos(t), center[1] + radius * np.sin(t)])
 
 
-def s_curve() -> Path:
+def s_curve() -> ReferencePath:
     """2 m straight, left quarter arc r=2, right quarter arc r=2, 2 m straight."""
     pts = np.vstack(
         [
@@ -44,24 +44,24 @@ def s_curve() -> Path:
             [[8.0, 4.0]],
         ]
     )
-    return Path(pts)
+    return ReferencePath(pts)
 
 
-def hairpin() -> Path:
+def hairpin() -> ReferencePath:
     """5 m straight, half circle of radius 1 m (= v_max / w_max), 5 m straight back."""
     pts = np.vstack([[[-2.0, -1.0]], arc((3.0, 0.0), 1.0, -np.pi / 2, np.pi / 2), [[-2.0, 1.0]]])
-    return Path(pts)
+    return ReferencePath(pts)
 
 
 # name -> (path, arclength intervals that are straight)
-def tracking_paths() -> dict[str, tuple[Path, list[tuple[float, float]]]]:
-    cw = Path(circle((0.0, 0.0), 4.0, -np.pi / 2, ccw=False))  # from (0,-4), heading pi
-    ccw = Path(circle((0.0, 0.0), 4.0, np.pi / 2, ccw=True))  # from (0,4), heading pi
-    up = Path([[0.0, -4.0], [0.0, 4.0]])
-    down = Path([[0.0, 4.0], [0.0, -4.0]])
+def tracking_paths() -> dict[str, tuple[ReferencePath, list[tuple[float, float]]]]:
+    cw = ReferencePath(circle((0.0, 0.0), 4.0, -np.pi / 2, ccw=False))  # from (0,-4), heading pi
+    ccw = ReferencePath(circle((0.0, 0.0), 4.0, np.pi / 2, ccw=True))  # from (0,4), heading pi
+    up = ReferencePath([[0.0, -4.0], [0.0, 4.0]])
+    down = ReferencePath([[0.0, 4.0], [0.0, -4.0]])
     s = s_curve()
     hp = hairpin()
-    loop = Path([[0.0, 0.0], [5.0, 0.0], [5.0, 3.0], [0.0, 3.0]], closed=True)
+    loop = ReferencePath([[0.0, 0.0], [5.0, 0.0], [5.0, 3.0], [0.0, 3.0]], closed=True)
     return {
         "paper_circle_cw": (cw, []),
         "paper_straight_up": (up, [(0.0, up.length)]),
@@ -90,7 +90,7 @@ class Run:
     poses: np.ndarray
 
 
-def at_goal(path: Path, pose: np.ndarray, s: float) -> bool:
+def at_goal(path: ReferencePath, pose: np.ndarray, s: float) -> bool:
     d = float(np.hypot(*(pose[:2] - path.end_point)))
     he = abs(wrap_scalar(float(pose[2]) - path.end_heading))
     # The progress condition keeps a closed loop's start (which is its goal) from counting.
@@ -98,7 +98,7 @@ def at_goal(path: Path, pose: np.ndarray, s: float) -> bool:
 
 
 def closed_loop(
-    path: Path,
+    path: ReferencePath,
     start: tuple[float, float, float] | None = None,
     tracker: MPCTracker | None = None,
     max_steps: int | None = None,
@@ -279,11 +279,11 @@ def test_jacobian_matches_finite_differences() -> None:
 def test_bounds_always_respected_on_random_poses_and_paths(robot: RobotConfig) -> None:
     rng = np.random.default_rng(11)
     mpc = MPCTracker(MPCConfig(), robot)
-    path = Path([[0.0, 0.0], [1.0, 0.0]])
+    path = ReferencePath([[0.0, 0.0], [1.0, 0.0]])
     for i in range(600):
         if i % 12 == 0:
             pts = np.cumsum(rng.normal(size=(int(rng.integers(2, 8)), 2)) * 2.0, axis=0)
-            path = Path(pts, closed=bool(rng.integers(0, 2)))
+            path = ReferencePath(pts, closed=bool(rng.integers(0, 2)))
         if i % 40 == 0:
             mpc.reset()
         scale = 50.0 if i % 7 == 0 else 6.0  # some poses far off the path
@@ -469,7 +469,7 @@ def test_stops_at_the_goal_without_passing_it(name: str) -> None:
 @pytest.mark.parametrize("lateral", [-0.25, 0.0, 0.2])
 @pytest.mark.parametrize("heading", [-0.4, 0.0, 0.3])
 def test_short_path_from_offset_start_stops_on_the_goal(lateral: float, heading: float) -> None:
-    path = Path([[0.0, 0.0], [2.5, 0.0]])
+    path = ReferencePath([[0.0, 0.0], [2.5, 0.0]])
     run = closed_loop(path, start=(0.0, lateral, heading), steps_after_goal=30)
     assert run.success, run.outcome
     assert run.max_beyond_end < 1e-3
@@ -479,7 +479,7 @@ def test_short_path_from_offset_start_stops_on_the_goal(lateral: float, heading:
 
 
 def test_plan_near_the_goal_ends_on_the_goal() -> None:
-    path = Path([[0.0, 0.0], [3.0, 0.0]])
+    path = ReferencePath([[0.0, 0.0], [3.0, 0.0]])
     res = MPCTracker().solve((2.4, 0.0, 0.0), path, 2.4)
     # The reference clamps at the goal, so the plan brakes to stop on it.
     assert np.all(res.states[:, 0] <= 3.0 + 1e-3)
@@ -489,7 +489,7 @@ def test_plan_near_the_goal_ends_on_the_goal() -> None:
 
 def test_deceleration_limit_brakes_gradually() -> None:
     robot = RobotConfig(max_linear_accel=1.0)
-    path = Path([[0.0, 0.0], [6.0, 0.0]])
+    path = ReferencePath([[0.0, 0.0], [6.0, 0.0]])
     run = closed_loop(path, tracker=MPCTracker(MPCConfig(), robot), steps_after_goal=20)
     assert run.success
     assert run.max_beyond_end < 1e-3
@@ -538,7 +538,7 @@ def test_path_starting_behind_the_robot(path_name: str, start: tuple[float, floa
 def test_sharp_corner_does_not_stall(points: list[list[float]]) -> None:
     # Near a sharp corner the nearest references pull the heading both ways and standing
     # still is a fixed point of a tracker re-anchored at the robot's arclength.
-    path = Path(points)
+    path = ReferencePath(points)
     stuck = closed_loop(path, tracker=MPCTracker(MPCConfig(stall_lead=0.0)))
     assert not stuck.success  # the failure the stall guard exists for
     run = closed_loop(path)
@@ -552,7 +552,7 @@ def test_random_paths_are_completed() -> None:
     failures = []
     for i in range(25):
         pts = np.cumsum(rng.normal(size=(int(rng.integers(2, 6)), 2)) * 3.0, axis=0)
-        path = Path(pts)
+        path = ReferencePath(pts)
         sx, sy, sth = path.start_pose
         start = (sx + 0.3 * rng.normal(), sy + 0.3 * rng.normal(), sth + rng.uniform(-np.pi, np.pi))
         run = closed_loop(path, start=start)
@@ -564,7 +564,7 @@ def test_random_paths_are_completed() -> None:
 def test_reset_tracker_plans_exactly_like_a_new_one():
     from drmpc.core.geometry import unicycle_arc as arc
 
-    path = Path([[0.0, 0.0], [4.0, 0.0], [6.0, 2.0], [6.0, 6.0]])
+    path = ReferencePath([[0.0, 0.0], [4.0, 0.0], [6.0, 2.0], [6.0, 6.0]])
 
     def rollout(tracker):
         pose, s, out = np.array(path.start_pose), 0.0, []

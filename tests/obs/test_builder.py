@@ -3,7 +3,7 @@ import pytest
 
 from drmpc.core.config import ObservationConfig, RobotConfig
 from drmpc.obs.builder import ObservationBuilder, observation_space
-from drmpc.scenario.path import Path
+from drmpc.scenario.path import ReferencePath
 
 ROBOT = RobotConfig()
 
@@ -19,7 +19,7 @@ def build(b, path, pose):
 
 def test_human_history_left_aligned_oldest_first():
     b = make(num_slots=2)
-    path = Path([[0, 0], [10, 0]])
+    path = ReferencePath([[0, 0], [10, 0]])
     pose = np.array([0.0, 0.0, 0.0])
     b.reset_robot(pose)
     ids = np.array([0, 1])
@@ -49,7 +49,7 @@ def test_history_capped_at_H_and_restarted_on_new_occupant():
 
 def test_humans_in_robot_frame():
     b = make(num_slots=1)
-    path = Path([[0, 0], [0, 10]])
+    path = ReferencePath([[0, 0], [0, 10]])
     pose = np.array([1.0, 1.0, np.pi / 2])
     b.reset_robot(pose)
     b.push_humans(np.array([[1.0, 3.0]]), np.array([0]), np.array([True]))
@@ -67,7 +67,7 @@ def test_sensor_range_and_fov():
 
 def test_max_humans_keeps_nearest():
     b = make(num_slots=4, max_humans=2)
-    path = Path([[0, 0], [10, 0]])
+    path = ReferencePath([[0, 0], [10, 0]])
     pose = np.zeros(3)
     b.reset_robot(pose)
     pos = np.array([[4.0, 0.0], [1.0, 0.0], [3.0, 0.0], [2.0, 0.0]])
@@ -78,7 +78,7 @@ def test_max_humans_keeps_nearest():
 
 def test_path_state_clamped_at_ends():
     b = make()
-    path = Path([[0, 0], [1.0, 0]])  # 6 nodes
+    path = ReferencePath([[0, 0], [1.0, 0]])  # 6 nodes
     pose = np.zeros(3)
     b.reset_robot(pose)
     obs = build(b, path, pose)
@@ -92,7 +92,7 @@ def test_path_state_clamped_at_ends():
 
 def test_observation_delay_returns_state_from_k_steps_ago():
     delayed, direct = make(observation_delay_steps=2), make()
-    path = Path([[0, 0], [10, 0]])
+    path = ReferencePath([[0, 0], [10, 0]])
     for b in (delayed, direct):
         b.reset_robot(np.zeros(3))
     got, want = [], []
@@ -111,7 +111,7 @@ def test_observation_delay_returns_state_from_k_steps_ago():
 
 def test_space_contains_built_observation():
     b = make(num_slots=2)
-    path = Path([[0, 0], [10, 0]])
+    path = ReferencePath([[0, 0], [10, 0]])
     pose = np.zeros(3)
     b.reset_robot(pose)
     b.push_humans(np.array([[1.0, 0.0], [2.0, 2.0]]), np.arange(2), np.ones(2, bool))
@@ -123,6 +123,6 @@ def test_space_contains_built_observation():
 @pytest.mark.parametrize("key", ["path", "robot_positions", "robot_velocities", "humans"])
 def test_float32(key):
     b = make()
-    path = Path([[0, 0], [10, 0]])
+    path = ReferencePath([[0, 0], [10, 0]])
     b.reset_robot(np.zeros(3))
     assert build(b, path, np.zeros(3))[key].dtype == np.float32

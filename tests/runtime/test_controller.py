@@ -13,7 +13,7 @@ from drmpc.rl.trainer import ExperimentConfig, TrainConfig, Trainer
 from drmpc.runtime import Command, Controller, ControllerConfig
 from drmpc.runtime.command import MODES
 from drmpc.runtime.controller import load_checkpoint_policy
-from drmpc.scenario.path import Path
+from drmpc.scenario.path import ReferencePath
 from support.agents import TINY_AGENT
 
 DT = 0.25
@@ -288,7 +288,7 @@ def test_path_forms_and_errors(tmp_path):
     polyline = Controller("mpc", LINE, corridor_width=2.0)
     assert polyline.corridor_width == 2.0 and polyline.path.length == pytest.approx(10.0)
     with pytest.raises(ValueError, match="node_spacing"):
-        Controller("mpc", Path(LINE, node_spacing=0.5))
+        Controller("mpc", ReferencePath(LINE, node_spacing=0.5))
     with pytest.raises(ValueError, match="unknown policy 'orca'"):
         Controller("orca", LINE)
     with pytest.raises(ValueError, match="corridor_width"):

@@ -5,7 +5,7 @@ import dataclasses
 import math
 import subprocess
 import sys
-from pathlib import Path as FsPath
+from pathlib import Path as Path
 
 import numpy as np
 import pytest
@@ -372,7 +372,7 @@ def test_robot_learner_against_a_fake_link(ood_checkpoint, tmp_path):
 
 
 def test_experience_module_is_numpy_only():
-    src = FsPath(__file__).parents[2] / "src/drmpc/runtime/experience.py"
+    src = Path(__file__).parents[2] / "src/drmpc/runtime/experience.py"
     imported = set()
     for node in ast.walk(ast.parse(src.read_text())):
         if isinstance(node, ast.Import):

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from drmpc.scenario.path import Path
+from drmpc.scenario.path import ReferencePath
 
 
 def circle(r=4.0, n=200, clockwise=True, start_angle=-np.pi / 2):
@@ -11,7 +11,7 @@ def circle(r=4.0, n=200, clockwise=True, start_angle=-np.pi / 2):
 
 
 def test_densified_spacing_and_length():
-    p = Path([[0, 0], [1.0, 0], [1.0, 0.5]])
+    p = ReferencePath([[0, 0], [1.0, 0], [1.0, 0.5]])
     assert p.length == pytest.approx(1.5)
     assert np.all(np.diff(p.arclength) <= 0.2 + 1e-12)
     assert np.allclose(p.nodes[0], [0, 0]) and np.allclose(p.nodes[-1], [1.0, 0.5])
@@ -20,12 +20,12 @@ def test_densified_spacing_and_length():
 
 
 def test_start_pose_heading_along_path():
-    p = Path([[0, -4], [0, 4]])
+    p = ReferencePath([[0, -4], [0, 4]])
     assert p.start_pose == pytest.approx((0.0, -4.0, np.pi / 2))
 
 
 def test_localise_straight():
-    p = Path([[0, 0], [10, 0]])
+    p = ReferencePath([[0, 0], [10, 0]])
     loc = p.localise([3.3, 0.5])
     assert loc.s == pytest.approx(3.3)
     assert loc.distance == pytest.approx(0.5)
@@ -36,7 +36,7 @@ def test_localise_straight():
 
 
 def test_path_ends():
-    p = Path([[0, 0], [10, 0]])
+    p = ReferencePath([[0, 0], [10, 0]])
     before = p.localise([-1.0, 0.2])
     assert before.s == 0.0 and before.beyond_end == 0.0
     after = p.localise([10.7, 0.0])
@@ -47,7 +47,7 @@ def test_path_ends():
 def test_loop_start_and_end_do_not_jump():
     # A clockwise circle that ends where it starts: at the start the estimate must stay
     # near s = 0 and near the end it must stay near the full length.
-    p = Path(circle())
+    p = ReferencePath(circle())
     s = 0.0
     loc = p.localise(p.nodes[0] + [0.01, 0.0], hint_s=s)
     assert loc.s < 0.5
@@ -63,7 +63,7 @@ def test_loop_start_and_end_do_not_jump():
 
 
 def test_closed_flag_appends_start():
-    p = Path([[0, 0], [4, 0], [4, 4], [0, 4]], closed=True)
+    p = ReferencePath([[0, 0], [4, 0], [4, 4], [0, 4]], closed=True)
     assert np.allclose(p.nodes[-1], [0, 0])
     assert p.length == pytest.approx(16.0)
 
@@ -71,7 +71,7 @@ def test_closed_flag_appends_start():
 def test_hairpin_no_branch_jump():
     # Two parallel legs 0.6 m apart: with a hint the estimate stays on the current leg
     # even when the robot drifts toward the other one.
-    p = Path([[0, 0], [5, 0], [5, 0.6], [0, 0.6]])
+    p = ReferencePath([[0, 0], [5, 0], [5, 0.6], [0, 0.6]])
     loc = p.localise([2.0, 0.35], hint_s=2.0)
     assert loc.s == pytest.approx(2.0)
     assert loc.distance == pytest.approx(0.35)
@@ -80,7 +80,7 @@ def test_hairpin_no_branch_jump():
 
 
 def test_pose_at_and_vectorised():
-    p = Path([[0, 0], [2, 0], [2, 2]])
+    p = ReferencePath([[0, 0], [2, 0], [2, 2]])
     assert p.pose_at(3.0) == pytest.approx((2.0, 1.0, np.pi / 2))
     assert p.pose_at(-1.0) == pytest.approx((0.0, 0.0, 0.0))
     poses = p.poses_at(np.array([0.5, 3.0, 10.0]))
@@ -93,19 +93,19 @@ def test_pose_at_and_vectorised():
 )
 def test_bad_paths_rejected(points):
     with pytest.raises(ValueError):
-        Path(points)
+        ReferencePath(points)
 
 
 @pytest.mark.parametrize("hint", [-5.0, 0.0, 9.99, 10.0, 50.0])
 def test_hint_outside_path_still_localises(hint):
-    p = Path([[0, 0], [10, 0]])
+    p = ReferencePath([[0, 0], [10, 0]])
     loc = p.localise([9.0, 0.1], hint_s=hint)
     assert 0.0 <= loc.s <= 10.0 and np.isfinite(loc.distance)
 
 
 def test_localise_matches_brute_force_projection():
     rng = np.random.default_rng(0)
-    p = Path(rng.uniform(-5, 5, size=(8, 2)))
+    p = ReferencePath(rng.uniform(-5, 5, size=(8, 2)))
     for xy in rng.uniform(-6, 6, size=(200, 2)):
         loc = p.localise(xy)
         # Brute force: densely sampled points of the path.

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from drmpc.scenario.path import Path
+from drmpc.scenario.path import ReferencePath
 from drmpc.sim.render import (
     BACKGROUND,
     RenderFrame,
@@ -34,7 +34,7 @@ def world_to_pixel(xy: tuple[float, float], size: tuple[int, int] = SIZE) -> tup
 
 
 def make_frame(step: int = 0, **kw: object) -> RenderFrame:
-    path = Path([[-4.0, -4.0], [4.0, -4.0]])
+    path = ReferencePath([[-4.0, -4.0], [4.0, -4.0]])
     x = -4.0 + 0.2 * step
     fields: dict[str, object] = dict(
         path_nodes=path.nodes,

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from drmpc.core.config import RewardConfig, TerminationConfig
-from drmpc.scenario.path import Path
+from drmpc.scenario.path import ReferencePath
 from drmpc.sim.rewards import (
     REWARD_TERMS,
     StepFacts,
@@ -106,7 +106,7 @@ def test_human_changes_against_counterfactual():
 
 # ------------------------------------------------------------- step assessment (shared)
 
-LINE = Path([[0.0, 0.0], [10.0, 0.0]])
+LINE = ReferencePath([[0.0, 0.0], [10.0, 0.0]])
 TERM = TerminationConfig()  # goal radius 0.3 m, heading 0.5 rad, corridor margin 0.2 m
 
 

@@ -51,7 +51,7 @@ from numpy.typing import ArrayLike, NDArray
 from drmpc.control.mpc_config import MPCConfig, MPCResult
 from drmpc.core.config import RobotConfig
 from drmpc.core.geometry import unicycle_arc
-from drmpc.scenario.path import Path
+from drmpc.scenario.path import ReferencePath
 
 FloatArray = NDArray[np.float64]
 
@@ -146,7 +146,7 @@ class MPCTracker:
 
         self._prev_u: FloatArray | None = None
         self._prev_y: FloatArray | None = None
-        self._prev_path: Path | None = None
+        self._prev_path: ReferencePath | None = None
         self._anchor = -math.inf
         self._fallback_streak = 0
         # The inputs (x, y, theta, s) of every solve since the last reset, flat; None once
@@ -221,14 +221,14 @@ class MPCTracker:
         for k, v in keep.items():
             setattr(self, k, v)
 
-    def solve(self, pose: ArrayLike, path: Path, s: float) -> MPCResult:
+    def solve(self, pose: ArrayLike, path: ReferencePath, s: float) -> MPCResult:
         """Plan N actions that track ``path`` from ``pose``.
 
         Args:
             pose: robot pose ``(x, y, theta)`` in the world frame.
-            path: the path to track. Passing a different :class:`Path` object than the last
+            path: the path to track. Passing a different :class:`ReferencePath` object than the last
                 call drops the warm start.
-            s: the robot's arclength on ``path`` (from :meth:`Path.localise`); clamped to
+            s: the robot's arclength on ``path`` (from :meth:`ReferencePath.localise`); clamped to
                 ``[0, path.length]``.
 
         Returns:
@@ -303,7 +303,7 @@ class MPCTracker:
 
     # ------------------------------------------------------------------ internals
 
-    def _references(self, path: Path, s: float) -> _Reference:
+    def _references(self, path: ReferencePath, s: float) -> _Reference:
         """Reference poses for steps 1..N from arclength ``s``, clamped at the path end."""
         n, dt, ds, length = self._n, self._dt, self._ds, path.length
         decel = self._decel

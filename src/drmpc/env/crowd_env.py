@@ -26,7 +26,7 @@ from drmpc.core.config import (
 from drmpc.core.geometry import raise_centre_distance, unicycle_arc_scalar, wrap_scalar
 from drmpc.env.config import EnvConfig, _Episode
 from drmpc.obs.builder import Observation, ObservationBuilder, observation_space
-from drmpc.scenario.path import Localisation, Path
+from drmpc.scenario.path import Localisation, ReferencePath
 from drmpc.scenario.spec import ScenarioSpec, load_scenario
 from drmpc.sim.humans import make_human_model
 from drmpc.sim.humans.base import HumanModel, HumanPlan
@@ -103,7 +103,7 @@ class PathCrowdEnv(gym.Env[Observation, np.ndarray]):
             cfg = dataclasses.replace(cfg, crowd=crowd)
         self.config = cfg
         self.metadata = {**self.metadata, "render_fps": round(1.0 / cfg.robot.dt)}
-        self.paths: list[Path] = self.spec_scenario.paths(cfg.node_spacing)
+        self.paths: list[ReferencePath] = self.spec_scenario.paths(cfg.node_spacing)
         self.corridor_half_width = self.spec_scenario.corridor_half_width
         static = np.asarray(hs.static if hs is not None else (), dtype=np.float64).reshape(-1, 2)
         replay = None
@@ -158,7 +158,7 @@ class PathCrowdEnv(gym.Env[Observation, np.ndarray]):
 
     # ------------------------------------------------------------------ properties
     @property
-    def path(self) -> Path:
+    def path(self) -> ReferencePath:
         """The path being tracked now."""
         return self.paths[self._episode.leg]
 

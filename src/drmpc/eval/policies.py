@@ -8,7 +8,7 @@ written by ``drmpc train`` loads the learned policy.
 
 from __future__ import annotations
 
-from pathlib import Path as FsPath
+from pathlib import Path as Path
 
 import numpy as np
 
@@ -55,7 +55,7 @@ def make_policy(
         ValueError: an unknown name that is not an existing file.
         FileNotFoundError: a checkpoint path (``*.pt`` or with a folder) that does not exist.
     """
-    if tanh_beta is not None and not FsPath(name).is_file():
+    if tanh_beta is not None and not Path(name).is_file():
         raise ValueError(f"tanh_beta applies to a DR-MPC checkpoint, not to policy {name!r}")
     if name == "mpc":
         return MPCPolicy()
@@ -65,7 +65,7 @@ def make_policy(
         return OrcaRobotPolicy(env)
     if name == "heuristic":
         return heuristic_policy_for(env)
-    path = FsPath(name)
+    path = Path(name)
     if path.is_file():
         from drmpc.policy.checkpoint import load_policy
 

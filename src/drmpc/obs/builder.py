@@ -22,7 +22,7 @@ from numpy.typing import NDArray
 
 from drmpc.core.config import ObservationConfig, RobotConfig
 from drmpc.core.geometry import to_frame, wrap_angle
-from drmpc.scenario.path import Localisation, Path
+from drmpc.scenario.path import Localisation, ReferencePath
 
 FloatArray = NDArray[np.float64]
 Observation = dict[str, np.ndarray]
@@ -82,7 +82,7 @@ def observation_space(cfg: ObservationConfig, robot: RobotConfig) -> spaces.Dict
 
 
 def path_state(
-    path: Path, loc: Localisation, pose: FloatArray, cfg: ObservationConfig
+    path: ReferencePath, loc: Localisation, pose: FloatArray, cfg: ObservationConfig
 ) -> NDArray[np.float32]:
     """S_PT: ``(L+1+F, 4)`` nodes around the closest one, in the robot frame.
 
@@ -196,7 +196,7 @@ class ObservationBuilder:
 
     def build(
         self,
-        path: Path,
+        path: ReferencePath,
         loc: Localisation,
         mpc_actions: FloatArray,
     ) -> Observation:

@@ -43,7 +43,7 @@ from drmpc.runtime.experience import Tick
 from drmpc.safety.heuristic import HeuristicPolicy
 from drmpc.safety.ood import KNNOODDetector
 from drmpc.safety.shield import SafetyShield, make_heuristic, threshold_progress
-from drmpc.scenario.path import Localisation, Path
+from drmpc.scenario.path import Localisation, ReferencePath
 
 if TYPE_CHECKING:
     from drmpc.runtime.wire import PolicyWeights
@@ -77,7 +77,7 @@ class Controller:
     Args:
         policy: ``"mpc"``, ``"heuristic"`` or the path of a checkpoint written by
             ``drmpc train``.
-        path: the taught path: a :class:`~drmpc.scenario.path.Path`, an ``(n, 2)`` polyline
+        path: the taught path: a :class:`~drmpc.scenario.path.ReferencePath`, an ``(n, 2)`` polyline
             in metres, or a scenario name or file whose first leg is used.
         corridor_width: full corridor width in metres for the CVMM check; ``None``: the
             scenario's, or 3.2 (the paper's) for a path or polyline.
@@ -92,7 +92,7 @@ class Controller:
     def __init__(
         self,
         policy: str | os.PathLike[str],
-        path: Path | ArrayLike | str | os.PathLike[str],
+        path: ReferencePath | ArrayLike | str | os.PathLike[str],
         corridor_width: float | None = None,
         config: ControllerConfig | None = None,
     ):
@@ -120,7 +120,7 @@ class Controller:
 
     # ------------------------------------------------------------------ properties
     @property
-    def path(self) -> Path:
+    def path(self) -> ReferencePath:
         """The taught path being tracked."""
         return self._path
 
@@ -212,7 +212,7 @@ class Controller:
 
     def set_path(
         self,
-        path: Path | ArrayLike | str | os.PathLike[str],
+        path: ReferencePath | ArrayLike | str | os.PathLike[str],
         corridor_width: float | None = None,
         s_hint: float | None = None,
     ) -> None:

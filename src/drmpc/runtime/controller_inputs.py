@@ -1,10 +1,10 @@
 """What the controller checks and resolves before it runs: configs, paths, robot inputs.
 
 The component configs come from the caller or from the checkpoint, which must agree
-(:func:`resolve_configs`); the taught path from a :class:`~drmpc.scenario.path.Path`, points or
-a scenario file (:func:`make_path`); the policy from a built-in name or a checkpoint
-(:func:`resolve_policy`); and every tick's inputs are checked finite and well shaped
-before any state changes.
+(:func:`resolve_configs`); the taught path from a
+:class:`~drmpc.scenario.path.ReferencePath`, points or a scenario file (:func:`make_path`);
+the policy from a built-in name or a checkpoint (:func:`resolve_policy`); and every tick's
+inputs are checked finite and well shaped before any state changes.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ import dataclasses
 import math
 import os
 from dataclasses import dataclass
-from pathlib import Path as FsPath
+from pathlib import Path as Path
 from typing import Any
 
 import numpy as np
@@ -24,7 +24,7 @@ from drmpc.core.config import CrowdConfig, ObservationConfig, RobotConfig, Termi
 from drmpc.core.files import CheckpointError
 from drmpc.policy.checkpoint import CheckpointPolicy, load_policy_checkpoint
 from drmpc.runtime.command import _MAX_ID, _SIM_ONLY_FIELDS, BUILTIN_POLICIES, ControllerConfig
-from drmpc.scenario.path import Path
+from drmpc.scenario.path import ReferencePath
 
 FloatArray = NDArray[np.float64]
 
@@ -160,15 +160,17 @@ def resolve_configs(c: ControllerConfig, ckpt: CheckpointPolicy | None) -> _Reso
 
 
 def make_path(
-    path: Path | ArrayLike | str | os.PathLike[str], corridor_width: float | None, spacing: float
-) -> tuple[Path, float]:
-    """The taught path and the corridor width from a Path, points or a scenario file."""
+    path: ReferencePath | ArrayLike | str | os.PathLike[str],
+    corridor_width: float | None,
+    spacing: float,
+) -> tuple[ReferencePath, float]:
+    """The taught path and the corridor width from a ReferencePath, points or a scenario file."""
     width = corridor_width
-    if isinstance(path, Path):
+    if isinstance(path, ReferencePath):
         if abs(path.node_spacing - spacing) > 1e-12:
             raise ValueError(
                 f"path was built with node_spacing {path.node_spacing}, but the state needs "
-                f"{spacing}: build it with Path(points, node_spacing={spacing})"
+                f"{spacing}: build it with ReferencePath(points, node_spacing={spacing})"
             )
         out = path
     elif isinstance(path, (str, os.PathLike)):
@@ -179,7 +181,7 @@ def make_path(
         if width is None:
             width = scenario.corridor_width
     else:
-        out = Path(np.asarray(path, dtype=np.float64), closed=False, node_spacing=spacing)
+        out = ReferencePath(np.asarray(path, dtype=np.float64), closed=False, node_spacing=spacing)
     if width is None:
         from drmpc.scenario.spec import PAPER_CORRIDOR_WIDTH
 
@@ -207,7 +209,7 @@ def resolve_policy(
     checkpoint: CheckpointPolicy | None = None
     if spec in BUILTIN_POLICIES:
         name = str(spec)
-    elif isinstance(spec, str) and FsPath(spec).is_file():
+    elif isinstance(spec, str) and Path(spec).is_file():
         if c.torch_threads is not None:
             import torch
 

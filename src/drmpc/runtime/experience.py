@@ -13,8 +13,8 @@ How each reward term is obtained (the simulator's counterpart in
 :func:`drmpc.sim.rewards.compute_rewards`)
 
 * path advancement, deviation: the controller's localisation on the taught path (the
-  simulator's own :meth:`Path.localise <drmpc.scenario.path.Path.localise>` with the
-  previous arclength as hint) at both ticks: the same numbers as the simulator's.
+  simulator's own :meth:`~drmpc.scenario.path.ReferencePath.localise` with the previous
+  arclength as hint) at both ticks: the same numbers as the simulator's.
 * goal (end deviation), corridor raise, actuation termination: the same conditions and
   thresholds (:class:`~drmpc.core.config.TerminationConfig`) on the localised pose and the
   robot's history of executed (v, w): the same as the simulator's.
@@ -60,7 +60,7 @@ from numpy.typing import NDArray
 from drmpc.core.config import RewardConfig, RobotConfig, TerminationConfig
 from drmpc.core.geometry import raise_centre_distance
 from drmpc.obs.builder import Observation
-from drmpc.scenario.path import Localisation, Path
+from drmpc.scenario.path import Localisation, ReferencePath
 from drmpc.sim.rewards import (
     OUTCOME_PRIORITY,
     StepFacts,
@@ -167,7 +167,7 @@ class Tick:
     restarted: bool
     action: tuple[float, float]
     mode: str
-    path: Path
+    path: ReferencePath
     corridor_width: float
     people_velocities: FloatArray | None = None
     cell: int = -1

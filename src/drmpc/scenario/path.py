@@ -45,7 +45,7 @@ class Localisation:
     beyond_end: float
 
 
-class Path:
+class ReferencePath:
     """A polyline path densified to nodes with arclength bookkeeping.
 
     Args:

@@ -39,7 +39,7 @@ from numpy.typing import NDArray
 from drmpc.core.config import MAX_PEOPLE
 from drmpc.core.names import BUILTIN_LOGS, HUMAN_MODELS
 from drmpc.scenario.arena import Arena
-from drmpc.scenario.path import Path
+from drmpc.scenario.path import ReferencePath
 from drmpc.scenario.safe_yaml import MAX_YAML_BYTES, YAMLProblemError, parse_yaml
 
 Point = tuple[float, float]
@@ -109,9 +109,9 @@ class LegSpec:
     points: tuple[Point, ...]
     closed: bool = False
 
-    def path(self, node_spacing: float = 0.2) -> Path:
-        """Build the densified :class:`~drmpc.scenario.path.Path` of this leg."""
-        return Path(np.asarray(self.points, dtype=np.float64), self.closed, node_spacing)
+    def path(self, node_spacing: float = 0.2) -> ReferencePath:
+        """Build the densified :class:`~drmpc.scenario.path.ReferencePath` of this leg."""
+        return ReferencePath(np.asarray(self.points, dtype=np.float64), self.closed, node_spacing)
 
 
 @dataclass(frozen=True)
@@ -174,7 +174,7 @@ class ScenarioSpec:
         """Whether this is one of the built-in scenarios."""
         return self.source == "builtin"
 
-    def paths(self, node_spacing: float = 0.2) -> list[Path]:
+    def paths(self, node_spacing: float = 0.2) -> list[ReferencePath]:
         """Build the densified paths of every leg, in traversal order.
 
         Args:

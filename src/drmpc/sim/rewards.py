@@ -34,7 +34,7 @@ from drmpc.core.config import RewardConfig, TerminationConfig
 from drmpc.core.geometry import wrap_scalar
 
 if TYPE_CHECKING:
-    from drmpc.scenario.path import Localisation, Path
+    from drmpc.scenario.path import Localisation, ReferencePath
 
 FloatArray = NDArray[np.float64]
 
@@ -153,7 +153,7 @@ goal step counts as a raise."""
 
 
 def goal_flags(
-    pose: FloatArray, loc: Localisation, path: Path, termination: TerminationConfig
+    pose: FloatArray, loc: Localisation, path: ReferencePath, termination: TerminationConfig
 ) -> tuple[bool, bool, bool]:
     """``(at_goal, success, end_deviation)`` of a robot pose on a path.
 
@@ -195,7 +195,7 @@ def assess_step(
     *,
     pose: FloatArray,
     loc: Localisation,
-    path: Path,
+    path: ReferencePath,
     termination: TerminationConfig,
     progress: float,
     nearest_centre: float,

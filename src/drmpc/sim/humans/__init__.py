@@ -33,7 +33,7 @@ from drmpc.sim.humans.static import StaticHumans
 if TYPE_CHECKING:
     from collections.abc import Callable
 
-    from drmpc.scenario.path import Path
+    from drmpc.scenario.path import ReferencePath
 
 __all__ = [
     "BUILTIN_LOGS",
@@ -63,7 +63,7 @@ def make_human_model(
     replay: ReplaySpec | None = None,
     *,
     dt: float = 0.25,
-    current_path: Callable[[], Path] | None = None,
+    current_path: Callable[[], ReferencePath] | None = None,
 ) -> HumanModel:
     """Build the human model a scenario asks for.
 
@@ -108,5 +108,5 @@ def make_human_model(
     return SocialForceHumans(crowd, arena, static_xy, warm_start_dt=dt)
 
 
-def _no_path() -> Path:
+def _no_path() -> ReferencePath:
     raise RuntimeError("this crowd mixture was built without current_path")

@@ -20,7 +20,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from drmpc.core.config import CrowdConfig
 from drmpc.scenario.arena import Arena
-from drmpc.scenario.path import Path
+from drmpc.scenario.path import ReferencePath
 from drmpc.sim.humans.base import FloatArray, HumanModel, HumanPlan
 from drmpc.sim.humans.orca import OrcaHumans
 from drmpc.sim.humans.pedestrians import builtin_log
@@ -52,7 +52,7 @@ class PathStandingHumans(HumanModel):
 
     def __init__(
         self,
-        current_path: Callable[[], Path],
+        current_path: Callable[[], ReferencePath],
         radius: float,
         count: int,
         lateral: float,
@@ -140,7 +140,7 @@ class MixtureHumans(HumanModel):
         crowd: CrowdConfig,
         arena: Arena,
         static: ArrayLike | None,
-        current_path: Callable[[], Path],
+        current_path: Callable[[], ReferencePath],
         *,
         dt: float = 0.25,
     ) -> None:
@@ -172,7 +172,7 @@ class MixtureHumans(HumanModel):
         crowd: CrowdConfig,
         arena: Arena,
         static: FloatArray,
-        current_path: Callable[[], Path],
+        current_path: Callable[[], ReferencePath],
         dt: float,
     ) -> HumanModel:
         mix = crowd.mixture

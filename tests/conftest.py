@@ -14,6 +14,7 @@ import pytest
 from drmpc.rl.trainer import ExperimentConfig, TrainConfig, Trainer
 from drmpc.safety.ood import OODConfig
 from support.agents import TINY_AGENT
+from support.scenes import TINY_SCENE
 
 
 @dataclasses.dataclass(frozen=True)
@@ -34,6 +35,7 @@ def _tiny_train(model: str, steps: int) -> TrainConfig:
         model=model,
         steps=steps,
         seed=0,
+        scenario=TINY_SCENE,
         batch_size=8,
         warmup_steps=10,
         checkpoint_every=steps,

@@ -22,6 +22,7 @@ from drmpc.policy.store import load_checkpoint
 from drmpc.rl.trainer import ExperimentConfig, TrainConfig, Trainer
 from drmpc.safety.ood import OODConfig
 from support.agents import TINY_AGENT
+from support.scenes import TINY_SCENE
 
 # Wall-clock values: the MPC's solve time in the simulator snapshot, the machine description.
 UNTIMED = ("solve_time", "machine")
@@ -38,6 +39,7 @@ def tiny(model: str, steps: int, seed: int, checkpoint_every: int, **kw: Any) ->
         model=model,
         steps=steps,
         seed=seed,
+        scenario=kw.pop("scenario", TINY_SCENE),
         batch_size=kw.pop("batch_size", 8),
         warmup_steps=kw.pop("warmup_steps", 10),
         checkpoint_every=checkpoint_every,

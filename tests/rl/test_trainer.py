@@ -12,6 +12,7 @@ from drmpc.policy.checkpoint import load_policy
 from drmpc.policy.store import load_checkpoint
 from drmpc.rl.trainer import ExperimentConfig, TrainConfig, Trainer
 from support.agents import TINY_AGENT
+from support.scenes import TINY_SCENE
 
 
 def small(model="dr-mpc", steps=120, **kw):
@@ -19,6 +20,7 @@ def small(model="dr-mpc", steps=120, **kw):
         model=model,
         steps=steps,
         seed=kw.pop("seed", 0),
+        scenario=kw.pop("scenario", TINY_SCENE),
         batch_size=16,
         warmup_steps=20,
         checkpoint_every=kw.pop("checkpoint_every", 60),

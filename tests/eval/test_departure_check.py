@@ -10,6 +10,7 @@ import torch
 
 from drmpc.cli import main
 from drmpc.eval.departure_check import (
+    DEPART_TOLERANCE,
     departure_check,
     load_training_agent,
     summarise_departures,
@@ -159,6 +160,8 @@ def test_a_fresh_refit_starts_from_new_critics_and_fits_the_plain_td_error(run):
 def test_refit_options_need_a_refit(run, capsys):
     assert main(["departures", str(run), "--refit-fresh"]) == 2
     assert "need --refit-critic N" in capsys.readouterr().err
+    assert main(["departures", str(run), "--fit-advantage", "5", "--fit-epochs", "0"]) == 2
+    assert "--fit-epochs must be in [1, 100,000], got 0" in capsys.readouterr().err
 
 
 def test_a_critic_fitted_to_paired_samples_learns_them(run):
@@ -172,6 +175,9 @@ def test_a_critic_fitted_to_paired_samples_learns_them(run):
     actor = {k: v.clone() for k, v in agent.actor.state_dict().items()}
     fit = fit_advantage(agent, cfg, samples, epochs=150, lr=3e-3, batch_size=12)
     assert fit["fit_explained"] > 0.5  # 12 samples: a fitted critic can learn them by heart
+    # Every sample departs by more than the tolerance in one component, so by more in norm.
+    assert fit["departure_size"] > DEPART_TOLERANCE
+    assert fit["advantage_std"] == pytest.approx(np.std([x.realised for x in samples]), rel=1e-5)
     assert all(torch.equal(v, agent.actor.state_dict()[k]) for k, v in actor.items())
     again = departure_check(agent, cfg, episodes=2, horizon=10, every=1, max_states=12)
     fitted = np.array([x.predicted for x in again])

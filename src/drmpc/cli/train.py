@@ -194,7 +194,10 @@ def cmd_departures(args: argparse.Namespace) -> int:
             max_states=args.fit_advantage,
             keep_inputs=True,
         )
-        fit = {"fit_states": len(train), **fit_advantage(agent, cfg, train, seed=args.seed)}
+        fitted = fit_advantage(
+            agent, cfg, train, epochs=args.fit_epochs, lr=args.fit_lr, seed=args.seed
+        )
+        fit = {"fit_states": len(train), "fit_epochs": args.fit_epochs, **fitted}
     if buffer is not None:
         eprint(f"training the critics {args.refit_critic:,} more updates on the run's buffer")
         refit_critics(
@@ -255,6 +258,10 @@ def _check_departure_args(args: argparse.Namespace) -> None:
         raise CLIError(f"--fit-advantage must be in [0, 1,000,000], got {args.fit_advantage}")
     if args.fit_advantage and args.refit_critic:
         raise CLIError("--fit-advantage and --refit-critic are two different critics: pick one")
+    if not 1 <= args.fit_epochs <= 100_000:
+        raise CLIError(f"--fit-epochs must be in [1, 100,000], got {args.fit_epochs}")
+    if not 0 < args.fit_lr <= 1.0:
+        raise CLIError(f"--fit-lr must be in (0, 1], got {args.fit_lr}")
 
 
 def _print_departures(run: str, summary: dict[str, Any]) -> None:
@@ -331,6 +338,20 @@ def add_departures_parser(sub: Any) -> None:
         metavar="N",
         help="first fit new critics by regression to N paired depart/stay samples of other "
         "episodes, then check them (can the network represent the advantage at all?)",
+    )
+    dp.add_argument(
+        "--fit-epochs",
+        type=int,
+        default=200,
+        metavar="E",
+        help="with --fit-advantage: passes over the samples (default 200)",
+    )
+    dp.add_argument(
+        "--fit-lr",
+        type=float,
+        default=3e-4,
+        metavar="X",
+        help="with --fit-advantage: the fit's Adam learning rate (default 3e-4, the paper's)",
     )
     dp.add_argument(
         "--replicates",

@@ -60,7 +60,10 @@ def fit_advantage(
 
     Returns:
         ``fit_mse`` and ``fit_explained``: the final training error and the share of the
-        samples' variance the fitted advantages explain (on the samples themselves).
+        samples' variance the fitted advantages explain (on the samples themselves);
+        ``advantage_std``: the samples' spread; ``departure_size``: the mean distance
+        between the departing action and a_MPC ((v, omega) in m/s and rad/s), the input change
+        the critic must turn into that spread.
     """
     if not samples:
         raise ValueError("no samples to fit")
@@ -93,4 +96,10 @@ def fit_advantage(
         var = float(target.var(unbiased=False))
     learner.critics.load_state_dict(critics.state_dict())
     learner.target_critics.load_state_dict(critics.state_dict())
-    return {"fit_mse": mse, "fit_explained": 1.0 - mse / var if var > 0 else 0.0}
+    size = float(np.linalg.norm(pairs[:, 0] - pairs[:, 1], axis=-1).mean())
+    return {
+        "fit_mse": mse,
+        "fit_explained": 1.0 - mse / var if var > 0 else 0.0,
+        "advantage_std": var**0.5,
+        "departure_size": size,
+    }

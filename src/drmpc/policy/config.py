@@ -17,6 +17,7 @@ from numpy.typing import NDArray
 
 from drmpc.core.bounds import Bound, check_bounds, finite, non_negative, positive, require, widths
 from drmpc.core.config import ObservationConfig, RobotConfig
+from drmpc.obs.builder import observation_shapes
 
 #: (v, w): the action dimension of the unicycle robot.
 ACTION_DIM = 2
@@ -219,15 +220,19 @@ class NetworkConfig:
 
     @staticmethod
     def input_dims(obs: ObservationConfig) -> InputDims:
-        """Flattened input sizes for an observation layout (docs/interfaces.md)."""
-        nodes = obs.nodes_behind + 1 + obs.nodes_ahead
+        """Flattened input sizes of an observation, read from its one layout.
+
+        The layout is :func:`drmpc.obs.builder.observation_shapes` (docs/interfaces.md).
+        """
+        shapes = {k: shape for k, (shape, _) in observation_shapes(obs).items()}
+        max_humans, history, _ = shapes["humans"]
         return InputDims(
-            path=nodes * 4,
-            robot_positions=(obs.history - 1) * ACTION_DIM,
-            robot_velocities=(obs.history - 1) * ACTION_DIM,
-            history=obs.history,
-            max_humans=obs.max_humans,
-            mpc_actions=obs.mpc_actions * ACTION_DIM,
+            path=int(np.prod(shapes["path"])),
+            robot_positions=int(np.prod(shapes["robot_positions"])),
+            robot_velocities=int(np.prod(shapes["robot_velocities"])),
+            history=history,
+            max_humans=max_humans,
+            mpc_actions=int(np.prod(shapes["mpc_actions"])),
         )
 
     def fusion_input_dim(self, obs: ObservationConfig) -> int:

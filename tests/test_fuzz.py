@@ -30,7 +30,7 @@ from hypothesis import strategies as st
 from drmpc.core.config_io import apply_overrides
 from drmpc.core.files import CheckpointError
 from drmpc.policy.checkpoint import load_policy_checkpoint
-from drmpc.rl.trainer import ExperimentConfig, validate
+from drmpc.rl.config import ExperimentConfig, validate
 from drmpc.runtime.experience_log import ExperienceLogWriter, load_transitions
 from drmpc.runtime.wire import (
     PROTOCOL,

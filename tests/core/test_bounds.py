@@ -15,7 +15,7 @@ from drmpc.core.config_io import apply_overrides, from_dict
 from drmpc.env.config import EnvConfig
 from drmpc.policy import config as policy_config
 from drmpc.rl import trainer
-from drmpc.rl.trainer import ExperimentConfig, TrainConfig, validate
+from drmpc.rl.config import ExperimentConfig, TrainConfig, validate
 from drmpc.safety.ood import OODConfig
 
 BOUNDED = [

@@ -14,7 +14,7 @@ from drmpc.core.bounds import Bound, ConfigValueError, check_bounds, positive
 from drmpc.core.config_io import apply_overrides, from_dict
 from drmpc.env.config import EnvConfig
 from drmpc.policy import config as policy_config
-from drmpc.rl import trainer
+from drmpc.rl import config as rl_config
 from drmpc.rl.config import ExperimentConfig, TrainConfig, validate
 from drmpc.safety.ood import OODConfig
 
@@ -92,7 +92,7 @@ def test_errors_name_the_field_by_its_place_in_the_whole_config():
 
 
 def test_a_buffer_larger_than_the_machine_is_refused_before_it_is_allocated(monkeypatch):
-    monkeypatch.setattr(trainer, "physical_memory", lambda: 2**30)
+    monkeypatch.setattr(rl_config, "physical_memory", lambda: 2**30)
     validate(ExperimentConfig())  # the paper's 37,500 transitions need about 70 MB
     big = apply_overrides(ExperimentConfig(), {"train.buffer_capacity": 2_000_000})
     with pytest.raises(ValueError, match=r"train\.buffer_capacity = 2,000,000 .* GiB, more than"):

@@ -162,6 +162,8 @@ def test_refit_options_need_a_refit(run, capsys):
     assert "need --refit-critic N" in capsys.readouterr().err
     assert main(["departures", str(run), "--fit-advantage", "5", "--fit-epochs", "0"]) == 2
     assert "--fit-epochs must be in [1, 100,000], got 0" in capsys.readouterr().err
+    assert main(["departures", str(run), "--fit-control"]) == 2
+    assert "--fit-control needs --fit-advantage N" in capsys.readouterr().err
 
 
 def test_a_critic_fitted_to_paired_samples_learns_them(run):
@@ -185,3 +187,23 @@ def test_a_critic_fitted_to_paired_samples_learns_them(run):
     assert np.corrcoef(fitted, realised)[0, 1] > 0.7  # the check reads the fitted critic
     with pytest.raises(ValueError, match="keep_inputs"):
         fit_advantage(agent, cfg, again)
+
+
+def test_the_fit_control_scores_the_critic_and_an_mlp_on_held_out_samples(run):
+    from drmpc.eval.advantage_fit import fit_control
+
+    agent, cfg, _ = load_training_agent(run)
+    samples = departure_check(
+        agent, cfg, episodes=2, horizon=10, every=1, max_states=16, keep_inputs=True
+    )
+    critics = {k: v.clone() for k, v in agent.learner.critics.state_dict().items()}
+    scores = fit_control(agent, cfg, samples, holdout=0.25, epochs=150, lr=3e-3, batch_size=12)
+    assert set(scores) == {"critic", "mlp"}
+    for s in scores.values():
+        assert s["train_explained"] > 0.5  # 12 training samples are learnt by heart
+        assert s["holdout_explained"] <= 1.0 and -1.0 <= s["holdout_correlation"] <= 1.0
+    # The control fits its own networks: the agent's critics are left as they were.
+    assert all(torch.equal(v, agent.learner.critics.state_dict()[k]) for k, v in critics.items())
+    assert fit_control(agent, cfg, samples, epochs=1, seed=1) != scores
+    with pytest.raises(ValueError, match="holdout in"):
+        fit_control(agent, cfg, samples, holdout=1.0)

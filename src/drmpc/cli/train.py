@@ -180,6 +180,9 @@ def cmd_departures(args: argparse.Namespace) -> int:
 
     _check_departure_args(args)
     agent, cfg, buffer = load_training_agent(args.run, with_buffer=args.refit_critic > 0)
+    if args.fit_control:
+        print(dumps_json(_fit_control(args, agent, cfg)))
+        return 0
     fit: dict[str, float] = {}
     if args.fit_advantage:
         from drmpc.eval.advantage_fit import fit_advantage
@@ -230,6 +233,29 @@ def cmd_departures(args: argparse.Namespace) -> int:
     return 0
 
 
+def _fit_control(args: argparse.Namespace, agent: Any, cfg: Any) -> dict[str, Any]:
+    """``--fit-advantage N --fit-control``: the critic against a plain MLP on held-out samples."""
+    from drmpc.eval.advantage_fit import fit_control
+    from drmpc.eval.departure_check import departure_check
+
+    eprint(f"fitting the critic and an MLP to {args.fit_advantage:,} paired samples")
+    samples = departure_check(
+        agent,
+        cfg,
+        episodes=10**4,
+        seed=args.seed + FIT_SEED_OFFSET,
+        horizon=args.horizon,
+        max_states=args.fit_advantage,
+        keep_inputs=True,
+    )
+    if len(samples) < 8:
+        raise CLIError(f"--fit-control needs at least 8 departing states, found {len(samples)}")
+    scores = fit_control(
+        agent, cfg, samples, epochs=args.fit_epochs, lr=args.fit_lr, seed=args.seed
+    )
+    return {"fit_states": len(samples), "fit_epochs": args.fit_epochs, "fit_control": scores}
+
+
 def _check_departure_args(args: argparse.Namespace) -> None:
     """Reject ``drmpc departures`` options out of range or that do not go together."""
     for flag, value, hi in (
@@ -258,6 +284,8 @@ def _check_departure_args(args: argparse.Namespace) -> None:
         raise CLIError(f"--fit-advantage must be in [0, 1,000,000], got {args.fit_advantage}")
     if args.fit_advantage and args.refit_critic:
         raise CLIError("--fit-advantage and --refit-critic are two different critics: pick one")
+    if args.fit_control and not args.fit_advantage:
+        raise CLIError("--fit-control needs --fit-advantage N (the samples to fit)")
     if not 1 <= args.fit_epochs <= 100_000:
         raise CLIError(f"--fit-epochs must be in [1, 100,000], got {args.fit_epochs}")
     if not 0 < args.fit_lr <= 1.0:
@@ -338,6 +366,13 @@ def add_departures_parser(sub: Any) -> None:
         metavar="N",
         help="first fit new critics by regression to N paired depart/stay samples of other "
         "episodes, then check them (can the network represent the advantage at all?)",
+    )
+    dp.add_argument(
+        "--fit-control",
+        action="store_true",
+        help="with --fit-advantage: instead, fit the critic and a plain MLP to the same 75%% of "
+        "the samples and score both on the other 25%% (is the critic's network the limit?); "
+        "prints JSON and runs no check",
     )
     dp.add_argument(
         "--fit-epochs",

@@ -17,6 +17,8 @@ network is the limit; if it can, the learning signal is.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterable
+
 import numpy as np
 import torch
 
@@ -75,23 +77,13 @@ def fit_advantage(
     target = torch.as_tensor([x.realised for x in samples], dtype=torch.float32)
     s_all = obs_to_tensors(batch, agent.device)
     a_all = torch.as_tensor(pairs, device=agent.device)
-    opt = torch.optim.Adam(critics.parameters(), lr=lr)
     gen = torch.Generator().manual_seed(seed)
     n = len(samples)
-
-    def advantage(idx: torch.Tensor) -> torch.Tensor:
-        s = prepare_inputs({k: v[idx] for k, v in s_all.items()})
-        q = critics.q_values(critics.encode(s), a_all[idx])  # (E, b, 2)
-        return q[..., 0] - q[..., 1]
-
-    for _ in range(epochs):
-        for idx in torch.randperm(n, generator=gen).split(batch_size):
-            loss = ((advantage(idx) - target[idx]) ** 2).mean()
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
+    advantage = _critic_advantage(critics, s_all, a_all)
+    all_idx = torch.arange(n)
+    _regress(advantage, critics.parameters(), target, all_idx, (epochs, lr, batch_size), gen)
     with torch.no_grad():
-        pred = advantage(torch.arange(n)).mean(0)
+        pred = _mean_prediction(advantage, all_idx)
         mse = float(((pred - target) ** 2).mean())
         var = float(target.var(unbiased=False))
     learner.critics.load_state_dict(critics.state_dict())
@@ -103,3 +95,128 @@ def fit_advantage(
         "advantage_std": var**0.5,
         "departure_size": size,
     }
+
+
+Advantage = Callable[[torch.Tensor], torch.Tensor]
+"""Sample indices -> the model's advantage of a over a_MPC at them (any leading dims)."""
+
+
+def _critic_advantage(
+    critics: DRMPCCritic, s_all: dict[str, torch.Tensor], a_all: torch.Tensor
+) -> Advantage:
+    def advantage(idx: torch.Tensor) -> torch.Tensor:
+        s = prepare_inputs({k: v[idx] for k, v in s_all.items()})
+        q = critics.q_values(critics.encode(s), a_all[idx])  # (E, b, 2)
+        return q[..., 0] - q[..., 1]
+
+    return advantage
+
+
+def _mlp_advantage(
+    s_all: dict[str, torch.Tensor], a_all: torch.Tensor, hidden: int
+) -> tuple[Advantage, torch.nn.Module]:
+    """A plain MLP on the flattened observation and the action: the control critic."""
+    flat = torch.cat([s_all[k].reshape(len(a_all), -1).float() for k in sorted(s_all)], -1)
+    mlp = torch.nn.Sequential(
+        torch.nn.Linear(flat.shape[1] + a_all.shape[-1], hidden),
+        torch.nn.ReLU(),
+        torch.nn.Linear(hidden, hidden),
+        torch.nn.ReLU(),
+        torch.nn.Linear(hidden, 1),
+    ).to(a_all.device)
+
+    def advantage(idx: torch.Tensor) -> torch.Tensor:
+        q = [mlp(torch.cat([flat[idx], a_all[idx, j]], -1))[:, 0] for j in (0, 1)]
+        return q[0] - q[1]
+
+    return advantage, mlp
+
+
+def _regress(
+    advantage: Advantage,
+    params: Iterable[torch.nn.Parameter],
+    target: torch.Tensor,
+    train_idx: torch.Tensor,
+    schedule: tuple[int, float, int],
+    gen: torch.Generator,
+) -> None:
+    """Adam on the squared error of ``advantage`` against ``target`` over ``train_idx``.
+
+    ``schedule`` is (epochs, learning rate, batch size).
+    """
+    epochs, lr, batch_size = schedule
+    opt = torch.optim.Adam(params, lr=lr)
+    for _ in range(epochs):
+        for idx in train_idx[torch.randperm(len(train_idx), generator=gen)].split(batch_size):
+            loss = ((advantage(idx) - target[idx]) ** 2).mean()
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+
+
+def _mean_prediction(advantage: Advantage, idx: torch.Tensor) -> torch.Tensor:
+    return advantage(idx).reshape(-1, len(idx)).mean(0)
+
+
+def _explained(pred: torch.Tensor, target: torch.Tensor) -> float:
+    var = float(target.var(unbiased=False))
+    return 1.0 - float(((pred - target) ** 2).mean()) / var if var > 0 else 0.0
+
+
+def fit_control(
+    agent: Agent,
+    cfg: ExperimentConfig,
+    samples: list[DepartureSample],
+    holdout: float = 0.25,
+    epochs: int = 200,
+    lr: float = 3e-4,
+    batch_size: int = 64,
+    seed: int = 0,
+    hidden: int = 256,
+) -> dict[str, dict[str, float]]:
+    """The critic architecture against a plain MLP, fitted to the same paired advantages.
+
+    Both are newly initialised and regressed, as in :func:`fit_advantage`, on the same
+    ``1 - holdout`` share of ``samples``, then scored on the rest: if the MLP predicts the
+    held-out advantages and the critic does not, the critic's features are the limit; if
+    neither does, the samples are (too few, or the advantage too erratic in (s, a)). The
+    agent is left as it is.
+
+    Returns:
+        Per model (``critic``, ``mlp``): ``train_explained``, ``holdout_explained`` and
+        ``holdout_correlation``.
+
+    Raises:
+        ValueError: fewer than 8 samples, or ``holdout`` outside (0, 1).
+    """
+    if len(samples) < 8 or not 0.0 < holdout < 1.0:
+        raise ValueError("fit_control needs at least 8 samples and a holdout in (0, 1)")
+    torch.manual_seed(seed)
+    batch, pairs = _stack(samples)
+    target = torch.as_tensor([x.realised for x in samples], dtype=torch.float32)
+    s_all = obs_to_tensors(batch, agent.device)
+    a_all = torch.as_tensor(pairs, device=agent.device)
+    gen = torch.Generator().manual_seed(seed)
+    order = torch.randperm(len(samples), generator=gen)
+    cut = max(1, round(len(samples) * holdout))
+    held, train = order[:cut], order[cut:]
+    critics = DRMPCCritic(cfg.env.obs, cfg.agent.network, agent.learner.critics.num_critics).to(
+        agent.device
+    )
+    mlp_advantage, mlp = _mlp_advantage(s_all, a_all, hidden)
+    models: dict[str, tuple[Advantage, Iterable[torch.nn.Parameter]]] = {
+        "critic": (_critic_advantage(critics, s_all, a_all), critics.parameters()),
+        "mlp": (mlp_advantage, mlp.parameters()),
+    }
+    out: dict[str, dict[str, float]] = {}
+    for name, (advantage, params) in models.items():
+        _regress(advantage, params, target, train, (epochs, lr, batch_size), gen)
+        with torch.no_grad():
+            fit, pred = _mean_prediction(advantage, train), _mean_prediction(advantage, held)
+        corr = np.corrcoef(pred.cpu().numpy(), target[held].numpy())[0, 1]
+        out[name] = {
+            "train_explained": _explained(fit.cpu(), target[train]),
+            "holdout_explained": _explained(pred.cpu(), target[held]),
+            "holdout_correlation": float(corr) if np.isfinite(corr) else 0.0,
+        }
+    return out

@@ -359,6 +359,28 @@ def add_departures_parser(sub: Any) -> None:
         action="store_true",
         help="with --refit-critic: the plain squared TD error instead of the run's Q-clip",
     )
+    _add_fit_arguments(dp)
+    dp.add_argument(
+        "--replicates",
+        type=int,
+        default=1,
+        metavar="K",
+        help="paired samples per state, K - 1 of them in perturbed worlds (world's random "
+        "stream reseeded, people moved by --jitter): how much of a sample the state decides",
+    )
+    dp.add_argument(
+        "--jitter",
+        type=float,
+        default=0.01,
+        metavar="M",
+        help="std of the perturbed worlds' position offsets, metres (default 0.01)",
+    )
+    dp.add_argument("--json", action="store_true", help="print one JSON object")
+    dp.set_defaults(func=cmd_departures)
+
+
+def _add_fit_arguments(dp: Any) -> None:
+    """``drmpc departures``' options of the advantage fit."""
     dp.add_argument(
         "--fit-advantage",
         type=int,
@@ -388,20 +410,3 @@ def add_departures_parser(sub: Any) -> None:
         metavar="X",
         help="with --fit-advantage: the fit's Adam learning rate (default 3e-4, the paper's)",
     )
-    dp.add_argument(
-        "--replicates",
-        type=int,
-        default=1,
-        metavar="K",
-        help="paired samples per state, K - 1 of them in perturbed worlds (world's random "
-        "stream reseeded, people moved by --jitter): how much of a sample the state decides",
-    )
-    dp.add_argument(
-        "--jitter",
-        type=float,
-        default=0.01,
-        metavar="M",
-        help="std of the perturbed worlds' position offsets, metres (default 0.01)",
-    )
-    dp.add_argument("--json", action="store_true", help="print one JSON object")
-    dp.set_defaults(func=cmd_departures)

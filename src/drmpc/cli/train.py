@@ -188,15 +188,7 @@ def cmd_departures(args: argparse.Namespace) -> int:
         from drmpc.eval.advantage_fit import fit_advantage
 
         eprint(f"fitting new critics to {args.fit_advantage:,} paired samples of other episodes")
-        train = departure_check(
-            agent,
-            cfg,
-            episodes=10**4,
-            seed=args.seed + FIT_SEED_OFFSET,
-            horizon=args.horizon,
-            max_states=args.fit_advantage,
-            keep_inputs=True,
-        )
+        train = _fit_samples(args, agent, cfg)
         fitted = fit_advantage(
             agent, cfg, train, epochs=args.fit_epochs, lr=args.fit_lr, seed=args.seed
         )
@@ -233,13 +225,11 @@ def cmd_departures(args: argparse.Namespace) -> int:
     return 0
 
 
-def _fit_control(args: argparse.Namespace, agent: Any, cfg: Any) -> dict[str, Any]:
-    """``--fit-advantage N --fit-control``: the critic against a plain MLP on held-out samples."""
-    from drmpc.eval.advantage_fit import fit_control
+def _fit_samples(args: argparse.Namespace, agent: Any, cfg: Any) -> list[Any]:
+    """The ``--fit-advantage N`` paired samples, with inputs, on episodes apart from the check's."""
     from drmpc.eval.departure_check import departure_check
 
-    eprint(f"fitting the critic and an MLP to {args.fit_advantage:,} paired samples")
-    samples = departure_check(
+    return departure_check(
         agent,
         cfg,
         episodes=10**4,
@@ -248,6 +238,14 @@ def _fit_control(args: argparse.Namespace, agent: Any, cfg: Any) -> dict[str, An
         max_states=args.fit_advantage,
         keep_inputs=True,
     )
+
+
+def _fit_control(args: argparse.Namespace, agent: Any, cfg: Any) -> dict[str, Any]:
+    """``--fit-advantage N --fit-control``: the critic against a plain MLP on held-out samples."""
+    from drmpc.eval.advantage_fit import fit_control
+
+    eprint(f"fitting the critic and an MLP to {args.fit_advantage:,} paired samples")
+    samples = _fit_samples(args, agent, cfg)
     if len(samples) < 8:
         raise CLIError(f"--fit-control needs at least 8 departing states, found {len(samples)}")
     scores = fit_control(

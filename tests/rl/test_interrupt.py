@@ -13,7 +13,10 @@ from drmpc.policy.store import load_checkpoint
 from drmpc.rl.trainer import ExperimentConfig, Trainer
 
 
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+# SIGTERM takes the same path as SIGINT (one handler); it runs with -m slow.
+@pytest.mark.parametrize(
+    "sig", [signal.SIGINT, pytest.param(signal.SIGTERM, marks=pytest.mark.slow)]
+)
 def test_signal_saves_a_checkpoint_and_resume_continues(tmp_path, sig):
     out = tmp_path / "run"
     cmd = [

@@ -51,7 +51,10 @@ def test_same_seed_same_metrics(tmp_path):
     assert [strip(m) for m in ma] != [strip(m) for m in mc]
 
 
-@pytest.mark.parametrize("model", ["dr-mpc", "dr-mpc-ood", "residual-drl"])
+# The default run keeps the two DR-MPC models; residual-drl's resume runs with -m slow.
+@pytest.mark.parametrize(
+    "model", ["dr-mpc", "dr-mpc-ood", pytest.param("residual-drl", marks=pytest.mark.slow)]
+)
 def test_resume_equals_uninterrupted(tmp_path, model):
     cfg = small(model)
     full = Trainer(cfg, tmp_path / "full", progress=False)
